@@ -1,0 +1,1 @@
+"""Warp kernels of liswarm (device code only; wrappers live in liswarm/stages)."""

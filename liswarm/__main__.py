@@ -1,0 +1,5 @@
+import sys
+
+from liswarm.cli import main
+
+sys.exit(main())

@@ -1,0 +1,79 @@
+"""The `liswarm` command line: typer commands, rich progress, one-line errors.
+
+Each area keeps its command in a light module (heavy imports inside the function) so that
+`liswarm --help` starts fast: sim/command.py, pipeline_command.py, recognition/command.py.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import click
+import typer
+
+from liswarm import __version__
+from liswarm.errors import InputError
+
+__all__ = ["app", "main"]
+
+app = typer.Typer(
+    name="liswarm",
+    help="Find, recognise and track every drone of a swarm in LiDAR point clouds.",
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version(value: bool):
+    if value:
+        typer.echo(f"liswarm {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+):
+    """liswarm: LiDAR drone-swarm detection and tracking on Warp (CUDA or CPU)."""
+
+
+def _register():
+    from liswarm import pipeline_command
+    from liswarm.recognition import command as recognition_command
+    from liswarm.sim import command as sim_command
+
+    app.command("simulate")(sim_command.simulate)
+    app.command("run")(pipeline_command.run)
+    app.command("demo")(pipeline_command.demo)
+    app.command("train")(recognition_command.train)
+    app.command("eval-classifier")(recognition_command.eval_classifier)
+
+
+_register()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: returns the exit status (0 ok, 2 bad input or usage, 130 interrupted)."""
+    try:
+        app(args=argv, prog_name="liswarm", standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    except click.exceptions.UsageError as exc:
+        # click's one-line usage error ("No such option: --foo") with the usage line above it
+        exc.show()
+        return 2
+    except click.exceptions.ClickException as exc:
+        exc.show()
+        return exc.exit_code
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        print("liswarm: interrupted", file=sys.stderr)
+        return 130
+    except InputError as exc:
+        print(f"liswarm: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,209 @@
+"""Configuration: one dataclass per stage inside one top `Config`.
+
+Defaults live here in code; a TOML file overrides any of them (``[stage] field = value``);
+`write_config` puts the effective config next to every output so a run can be repeated.
+Each stage owns its own dataclass below (edit only your stage's block).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from liswarm.errors import InputError
+
+__all__ = [
+    "AccumulateConfig",
+    "ClassifyConfig",
+    "ClusterConfig",
+    "Config",
+    "DownsampleConfig",
+    "FaultConfig",
+    "PreprocessConfig",
+    "RuntimeConfig",
+    "TrackConfig",
+    "load_config",
+    "write_config",
+]
+
+
+@dataclass
+class PreprocessConfig:
+    """Denoise, ground removal and height gate (liswarm/stages/preprocess.py)."""
+
+    reflectivity_min: float = 0.0  # keep points with reflectivity in [min, max]; NaN always kept
+    reflectivity_max: float = 255.0
+    max_range_m: float = 400.0  # beyond the sensor's useful range: noise
+    outlier_radius_m: float = 1.0  # radius outlier removal on a hash grid
+    outlier_min_neighbors: int = 0  # neighbours needed within the radius (0 = off: far drones give 1 point)
+    ground_enabled: bool = True
+    ground_iterations: int = 256  # RANSAC hypotheses, scored in parallel
+    ground_distance_m: float = 0.15  # inlier band around the plane
+    ground_min_inlier_fraction: float = 0.05  # fewer inliers: no plane found, nothing removed
+    height_min_m: float = 2.0  # keep points at least this far above the fitted ground
+    seed: int = 0
+
+
+@dataclass
+class DownsampleConfig:
+    """Distance-aware voxel grid (paper §4.1): voxel size is a step function of range."""
+
+    enabled: bool = True
+    range_steps_m: tuple[float, ...] = (100.0, 150.0)  # band edges
+    voxel_sizes_m: tuple[float, ...] = (0.1, 0.075, 0.05)  # one more than edges: near → far
+
+
+@dataclass
+class ClusterConfig:
+    """Exact hash-grid DBSCAN."""
+
+    eps_m: float = 0.5
+    min_points: int = 1
+
+
+@dataclass
+class AccumulateConfig:
+    """Range-adaptive temporal accumulation ("dark adaptation", paper §3.2.1)."""
+
+    range_edges_m: tuple[float, ...] = (50.0, 100.0, 150.0)
+    frames: tuple[int, ...] = (1, 3, 5, 10)  # one more than edges: near → far
+    motion_compensation: bool = True
+
+
+@dataclass
+class ClassifyConfig:
+    """Drone / bird recognition."""
+
+    model: str = "pointnet"  # pointnet | knn | svm | random_forest
+    weights: str = ""  # empty: the weights shipped with the package
+    unknown_below_points: int = 3
+    sample_points: int = 64  # points per cluster fed to the network
+
+
+@dataclass
+class TrackConfig:
+    """Kalman + Hungarian multi-object tracker."""
+
+    motion_model: str = "constant_velocity"
+    gate_m: float = 1.5
+    confirm_hits: int = 3
+    max_missed_frames: int = 10
+    process_noise: float = 2.0  # acceleration spectral density [m²/s³]
+    measurement_noise_m: float = 0.1
+    smoothing_sigma_frames: float = 1.5
+
+
+@dataclass
+class FaultConfig:
+    """Fault events: fall, drift, freeze, vanish, split."""
+
+    fall_speed_mps: float = 4.0
+    drift_m: float = 3.0
+    freeze_s: float = 3.0
+    vanish_frames: int = 10
+    split_min_separation_m: float = 0.8
+
+
+@dataclass
+class RuntimeConfig:
+    """Streamed runtime: pinned ring, copy stream, CUDA graph."""
+
+    streamed: bool = True
+    ring_size: int = 2
+    cuda_graph: bool = True
+
+
+@dataclass
+class Config:
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    downsample: DownsampleConfig = field(default_factory=DownsampleConfig)
+    cluster: ClusterConfig = field(default_factory=ClusterConfig)
+    accumulate: AccumulateConfig = field(default_factory=AccumulateConfig)
+    classify: ClassifyConfig = field(default_factory=ClassifyConfig)
+    track: TrackConfig = field(default_factory=TrackConfig)
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _coerce(where: str, default, value):
+    """Checks a TOML value against the type of the field's default."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise InputError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if isinstance(default, (int, float)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(f"{where}: expected a number, got {value!r}")
+        if isinstance(default, int) and not isinstance(value, int):
+            raise InputError(f"{where}: expected an integer, got {value!r}")
+        return type(default)(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise InputError(f"{where}: expected a string, got {value!r}")
+        return value
+    if isinstance(default, tuple):
+        if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise InputError(f"{where}: expected a list of numbers, got {value!r}")
+        kind = type(default[0]) if default else float
+        return tuple(kind(v) for v in value)
+    return value
+
+
+def config_from_dict(data: dict, *, source: str = "config") -> Config:
+    """A `Config` with the given sections overriding the defaults; unknown keys are errors."""
+    config = Config()
+    sections = {f.name: f for f in dataclasses.fields(Config)}
+    for name, values in data.items():
+        if name not in sections:
+            raise InputError(f"{source}: unknown section [{name}] (valid: {', '.join(sections)})")
+        if not isinstance(values, dict):
+            raise InputError(f"{source}: [{name}] must be a table")
+        stage = getattr(config, name)
+        fields = {f.name for f in dataclasses.fields(stage)}
+        for key, value in values.items():
+            if key not in fields:
+                raise InputError(f"{source}: unknown key {name}.{key} (valid: {', '.join(sorted(fields))})")
+            setattr(stage, key, _coerce(f"{source}: {name}.{key}", getattr(stage, key), value))
+    return config
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Defaults, overridden by the TOML file at ``path`` when given."""
+    if path is None or str(path) == "":
+        return Config()
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: config file not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    return config_from_dict(data, source=str(path))
+
+
+def write_config(config, out_dir: str | Path, name: str = "config.toml") -> Path:
+    """Writes the effective config (any dataclass of dataclasses, or a dict) as TOML."""
+    import tomli_w
+
+    data = config if isinstance(config, dict) else dataclasses.asdict(config)
+    path = Path(out_dir) / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(tomli_w.dumps(_toml_safe(data)))
+    return path
+
+
+def _toml_safe(value):
+    if isinstance(value, dict):
+        return {str(k): _toml_safe(v) for k, v in value.items() if v is not None}
+    if isinstance(value, (list, tuple)):
+        return [_toml_safe(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if hasattr(value, "item"):  # numpy scalars
+        return value.item()
+    return value

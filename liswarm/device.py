@@ -1,0 +1,47 @@
+"""Device names: every public call takes ``device=`` ("cpu", "cuda:0", None)."""
+
+from __future__ import annotations
+
+from liswarm.errors import InputError
+
+__all__ = ["init_warp", "resolve_device"]
+
+_warp_ready = False
+
+
+def init_warp():
+    """Imports and initialises Warp once, quietly; returns the module."""
+    global _warp_ready
+    import warp as wp
+
+    if not _warp_ready:
+        wp.config.quiet = True
+        wp.init()
+        _warp_ready = True
+    return wp
+
+
+def resolve_device(device=None, like=None) -> str:
+    """The Warp device name to run on.
+
+    Args:
+        device: "cpu", "cuda", "cuda:N" or None. None takes the device of ``like`` (a
+            ``wp.array``) when given, else Warp's default device.
+        like: an optional array whose device wins when ``device`` is None.
+
+    Raises:
+        InputError: for an unknown name or a CUDA device that is not present.
+    """
+    wp = init_warp()
+    if device is None:
+        if like is not None and hasattr(like, "device"):
+            return str(like.device)
+        return str(wp.get_device())
+    name = str(device)
+    if name == "cuda":
+        name = "cuda:0"
+    if name != "cpu" and not (name.startswith("cuda:") and name[5:].isdigit()):
+        raise InputError(f"device: unknown device {device!r} (use 'cpu' or 'cuda:N')")
+    if name.startswith("cuda") and name not in {str(d) for d in wp.get_cuda_devices()}:
+        raise InputError(f"device: {name} is not available on this machine (CUDA devices: {wp.get_cuda_device_count()})")
+    return name

@@ -1,0 +1,1 @@
+"""liswarm.eval"""

@@ -1,0 +1,107 @@
+"""`SwarmPipeline`: one frame through every stage, top to bottom (the paper's Figure 3).
+
+    source ─ Frame ─► preprocess ─► downsample ─► cluster ─► reduce        (Warp kernels, on device)
+                  ─► accumulate ─► classify ─► track ─► faults             (host: torch, numpy, scipy)
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from liswarm.config import Config
+from liswarm.frame import Frame
+
+__all__ = ["FrameResult", "SwarmPipeline"]
+
+STAGES = ("preprocess", "downsample", "cluster", "reduce", "accumulate", "classify", "track", "faults")
+
+
+@dataclass
+class FrameResult:
+    """What one frame produced: detections (one row per cluster), live tracks and new fault events."""
+
+    index: int
+    time_s: float
+    detections: object  # liswarm.tracking.Detections
+    tracks: list
+    faults: list
+    timings_ms: dict = field(default_factory=dict)
+    points_in: int = 0
+    points_clustered: int = 0
+
+
+class SwarmPipeline:
+    """Detects, recognises and tracks every drone of a swarm, frame by frame.
+
+    Args:
+        config: the effective configuration (`liswarm.config.Config`).
+        device: Warp device for the kernels and the classifier ("cpu", "cuda:0", None = default).
+        plan: optional show plan (``.positions(t_s)``, ``.drone_ids``) for drift checks.
+    """
+
+    def __init__(self, config: Config | None = None, *, device=None, plan=None):
+        from liswarm.device import resolve_device
+        from liswarm.recognition import Classifier
+        from liswarm.stages.accumulate import Accumulator
+        from liswarm.stages.detect import Detector
+        from liswarm.tracking import FaultDetector, Tracker
+
+        self.config = config or Config()
+        self.device = resolve_device(device)
+        self.detector = Detector(self.config, device=self.device)
+        self.accumulator = Accumulator(self.config.accumulate, device=self.device)
+        self.classifier = Classifier.load(self.config.classify.weights or None, device=self.device, config=self.config.classify)
+        self.tracker = Tracker(self.config.track)
+        self.fault_detector = FaultDetector(self.config.faults, plan=plan)
+
+    def step(self, frame: Frame) -> FrameResult:
+        """Runs every stage on one frame and returns its detections, tracks and fault events."""
+        from liswarm.tracking import Detections
+
+        # 1-4. preprocess, downsample, cluster, reduce: Warp kernels; only cluster rows come back
+        detection = self.detector.detect(frame)
+        timings = dict(detection.timings_ms)
+        clusters = detection.clusters
+
+        # 5. accumulate each cluster's points over 1/3/5/10 frames, chosen by its range
+        t0 = time.perf_counter()
+        samples = self.accumulator.update(detection, frame.time_s)
+        timings["accumulate"] = (time.perf_counter() - t0) * 1e3
+
+        # 6. classify drone / bird (unknown below a point count)
+        t0 = time.perf_counter()
+        labels, scores = self.classifier.predict(samples)
+        timings["classify"] = (time.perf_counter() - t0) * 1e3
+
+        # 7. track: each detection is filtered at its own measurement time
+        t0 = time.perf_counter()
+        detections = Detections(
+            position=np.asarray(clusters.centroid, np.float64),
+            time_s=frame.time_s + np.asarray(clusters.offset_mean_s, np.float64),
+            size=np.asarray(clusters.bbox_max, np.float64) - np.asarray(clusters.bbox_min, np.float64),
+            points=np.asarray(clusters.count, np.int64),
+            label=np.asarray(labels),
+            score=np.asarray(scores, np.float64),
+            cluster=np.arange(clusters.cluster_count),
+        )
+        tracks = self.tracker.update(detections, frame.time_s)
+        timings["track"] = (time.perf_counter() - t0) * 1e3
+
+        # 8. fault events: fall, drift, freeze, vanish, split
+        t0 = time.perf_counter()
+        events = self.fault_detector.update(tracks, frame.time_s)
+        timings["faults"] = (time.perf_counter() - t0) * 1e3
+
+        return FrameResult(
+            index=frame.index,
+            time_s=frame.time_s,
+            detections=detections,
+            tracks=tracks,
+            faults=events,
+            timings_ms=timings,
+            points_in=frame.point_count,
+            points_clustered=int(np.count_nonzero(np.asarray(detection.labels) >= 0)),
+        )

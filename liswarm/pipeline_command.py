@@ -1,0 +1,103 @@
+"""`liswarm run` and `liswarm demo` (typer commands; heavy imports stay inside)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from liswarm.errors import InputError
+
+__all__ = ["demo", "run"]
+
+
+def _check_positive(name: str, value: float) -> None:
+    if not value > 0:
+        raise InputError(f"{name}: must be > 0, got {value}")
+
+
+def run(
+    input: str = typer.Argument(..., help="Recording file, folder of frames (*.pcd …), a `liswarm simulate` folder, or sim:drones=500,seconds=10"),
+    out: Path = typer.Option(..., "--out", help="Output folder."),
+    device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda:0 (default: Warp's default device)."),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML file overriding the defaults."),
+    frame_rate: float = typer.Option(10.0, "--frame-rate", help="Frames per second for folders of frames [Hz]."),
+    reader: Optional[str] = typer.Option(None, "--reader", help="Force a reader by name (see liswarm.io.reader_names())."),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Stop after this many frames."),
+    no_report: bool = typer.Option(False, "--no-report", help="Skip the PNG/HTML report."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar or table."),
+):
+    """Detect, recognise and track every drone of INPUT; write CSVs, summary.json and a report."""
+    from liswarm.config import load_config
+    from liswarm.device import resolve_device
+    from liswarm.runner import run_pipeline
+    from liswarm.sources import open_source
+
+    _check_positive("--frame-rate", frame_rate)
+    if max_frames is not None and max_frames < 1:
+        raise InputError(f"--max-frames: must be >= 1, got {max_frames}")
+    cfg = load_config(config)
+    dev = resolve_device(device)
+    source = open_source(input, frame_period_s=1.0 / frame_rate, reader=reader, device=dev)
+    summary = run_pipeline(source, out, config=cfg, device=dev, show_progress=not quiet, report=not no_report, max_frames=max_frames)
+    if not quiet:
+        print_summary(summary, out)
+
+
+def demo(
+    drones: int = typer.Option(500, "--drones", help="Drones in the simulated show."),
+    seconds: Optional[float] = typer.Option(None, "--seconds", help="Show length [s] (default 30 on a GPU, 12 on the CPU)."),
+    birds: int = typer.Option(12, "--birds", help="Birds crossing."),
+    faults: bool = typer.Option(True, "--faults/--no-faults", help="Inject drone faults."),
+    seed: int = typer.Option(7, "--seed"),
+    out: Path = typer.Option(Path("liswarm-demo"), "--out", help="Output folder."),
+    device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda:0."),
+):
+    """Simulate a drone light show (formations, birds, faults), track it and report."""
+    from liswarm.config import Config
+    from liswarm.device import resolve_device
+    from liswarm.runner import run_pipeline
+    from liswarm.sources import Source
+
+    if drones < 1:
+        raise InputError(f"--drones: must be >= 1, got {drones}")
+    dev = resolve_device(device)
+    if seconds is None:
+        seconds = 30.0 if dev.startswith("cuda") else 12.0
+    _check_positive("--seconds", seconds)
+    from liswarm.sim import ScenarioConfig, simulate
+
+    scenario = ScenarioConfig(drones=drones, birds=birds, seconds=seconds, seed=seed, **({} if faults else {"faults": {}}))
+    sim = simulate(scenario, device=dev)
+    source = Source(
+        frames=sim.frames(), frame_count=sim.frame_count,
+        description=f"demo show: {drones} drones, {birds} birds, {seconds:g} s, seed {seed}",
+        truth=sim.truth, faults=list(sim.faults), plan=sim.plan,
+    )
+    summary = run_pipeline(source, out, config=Config(), device=dev)
+    print_summary(summary, out)
+
+
+def print_summary(summary: dict, out: Path) -> None:
+    """A rich table: drones, birds, faults, MOT metrics, stage timings."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"liswarm: {summary['input']}", show_header=False)
+    table.add_row("frames / points", f"{summary['frames']} / {summary['points']:,}")
+    table.add_row("drone tracks / bird tracks", f"{summary['drones']} / {summary['birds']}")
+    match = summary.get("fault_match")
+    if match:
+        table.add_row("faults found / injected", f"{match.get('matched', 0)} matched of {match.get('injected', 0)} injected ({summary['faults']} reported)")
+    else:
+        table.add_row("faults reported", str(summary["faults"]))
+    metrics = summary.get("metrics")
+    if metrics:
+        table.add_row("MOTA / IDF1 / HOTA", f"{metrics['mota']:.4f} / {metrics['idf1']:.4f} / {metrics.get('hota', float('nan')):.4f}")
+        table.add_row("MOTP [m] / ID switches", f"{metrics['motp']:.3f} / {metrics['id_switches']}")
+    for name, stat in summary["timings"].items():
+        table.add_row(f"{name} [ms] median / p95", f"{stat['median_ms']:.2f} / {stat['p95_ms']:.2f}")
+    table.add_row("device", summary["device"])
+    table.add_row("outputs", str(out))
+    Console().print(table)

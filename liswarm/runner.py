@@ -1,0 +1,203 @@
+"""`run_pipeline`: a source through `SwarmPipeline` into the output folder of DESIGN.md.
+
+Writes detections.csv, tracks.csv, faults.csv, trajectories.csv, summary.json, config.toml and the
+report (report.png, report.html). With truth (simulated input) summary.json gains MOT metrics and
+fault matching.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from liswarm.config import Config, write_config
+from liswarm.errors import InputError
+from liswarm.pipeline import STAGES, SwarmPipeline
+from liswarm.progress import progress
+from liswarm.report.tables import DETECTION_COLUMNS, FAULT_COLUMNS, TRACK_COLUMNS, CsvTable
+from liswarm.sources import Source
+
+__all__ = ["run_pipeline"]
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for name in ("liswarm", "warp-lang", "numpy", "scipy", "torch"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _stage_stats(samples: dict[str, list[float]]) -> dict:
+    return {
+        name: {"median_ms": float(np.median(v)), "p95_ms": float(np.percentile(v, 95)), "frames": len(v)}
+        for name, v in samples.items()
+        if v
+    }
+
+
+def _reported_tracks(tracks) -> list:
+    """Tracks that go to tracks.csv: confirmed and updated (or coasting) this frame."""
+    return [t for t in tracks if t.state == "confirmed"]
+
+
+def run_pipeline(
+    source: Source,
+    out_dir: str | Path,
+    *,
+    config: Config | None = None,
+    device=None,
+    show_progress: bool = True,
+    report: bool = True,
+    max_frames: int | None = None,
+) -> dict:
+    """Runs every frame of ``source`` and writes the outputs; returns the summary dict."""
+    config = config or Config()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_config(config, out)
+    pipeline = SwarmPipeline(config, device=device, plan=source.plan)
+
+    timings: dict[str, list[float]] = {name: [] for name in STAGES}
+    timings["total"] = []
+    hyp_rows: list[np.ndarray] = []  # frame, track_id, x, y, z (kept for metrics and the report)
+    hyp_labels: list[np.ndarray] = []
+    fault_events = []
+    frames = points = 0
+    frame_times: list[float] = []
+    wall0 = time.perf_counter()
+
+    with CsvTable(out / "detections.csv", DETECTION_COLUMNS) as det_csv, CsvTable(
+        out / "tracks.csv", TRACK_COLUMNS
+    ) as trk_csv, CsvTable(out / "faults.csv", FAULT_COLUMNS) as flt_csv:
+        total = source.frame_count if max_frames is None else min(source.frame_count or max_frames, max_frames)
+        for frame in progress(source.frames, total=total, description="tracking", enabled=show_progress):
+            if max_frames is not None and frames >= max_frames:
+                break
+            t0 = time.perf_counter()
+            result = pipeline.step(frame)
+            timings["total"].append((time.perf_counter() - t0) * 1e3)
+            for name, ms in result.timings_ms.items():
+                timings.setdefault(name, []).append(ms)
+            frames += 1
+            points += result.points_in
+            frame_times.append(frame.time_s)
+
+            d = result.detections
+            if len(d.points):
+                det_csv.append(
+                    time_s=d.time_s, frame=frame.index, cluster=d.cluster,
+                    x=d.position[:, 0], y=d.position[:, 1], z=d.position[:, 2],
+                    size_x=d.size[:, 0], size_y=d.size[:, 1], size_z=d.size[:, 2],
+                    points=d.points, label=d.label, score=d.score,
+                )
+            shown = _reported_tracks(result.tracks)
+            if shown:
+                pos = np.array([t.position for t in shown], np.float64)
+                vel = np.array([t.velocity for t in shown], np.float64)
+                ids = np.array([t.track_id for t in shown])
+                labels = np.array([t.label for t in shown], dtype=object)
+                trk_csv.append(
+                    time_s=frame.time_s, frame=frame.index, track_id=ids,
+                    x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2],
+                    label=labels, score=np.array([t.score for t in shown]), points=np.array([t.points for t in shown]),
+                )
+                hyp_rows.append(np.column_stack([np.full(len(ids), frame.index), ids, pos]))
+                hyp_labels.append(labels)
+            for ev in result.faults:
+                flt_csv.append(time_s=ev.time_s, track_id=ev.track_id, kind=ev.kind, x=ev.x, y=ev.y, z=ev.z, detail=ev.detail)
+                fault_events.append(ev)
+
+    if frames == 0:
+        raise InputError(f"{source.description}: no frames to process")
+
+    hyps = np.concatenate(hyp_rows) if hyp_rows else np.zeros((0, 5))
+    labels = np.concatenate(hyp_labels) if hyp_labels else np.zeros(0, dtype=object)
+    _write_trajectories(out / "trajectories.csv", hyps, labels, frame_times, config)
+
+    summary = {
+        "input": source.description,
+        "frames": frames,
+        "points": int(points),
+        "drones": int(len(np.unique(hyps[labels == "drone", 1]))) if len(hyps) else 0,
+        "birds": int(len(np.unique(hyps[labels == "bird", 1]))) if len(hyps) else 0,
+        "tracks": int(len(np.unique(hyps[:, 1]))) if len(hyps) else 0,
+        "faults": len(fault_events),
+        "fault_kinds": {k: sum(e.kind == k for e in fault_events) for k in sorted({e.kind for e in fault_events})},
+        "timings": _stage_stats(timings),
+        "wall_s": time.perf_counter() - wall0,
+        "device": pipeline.device,
+        "versions": _versions(),
+        "config": config.to_dict(),
+    }
+    if source.truth is not None:
+        summary["metrics"] = _track_metrics(source.truth, hyps, labels)
+    if source.faults is not None:
+        summary["fault_match"] = _fault_metrics(source.faults, fault_events)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    if report:
+        from liswarm.report.figures import write_report
+
+        write_report(out, summary=summary, hyps=hyps, labels=labels, faults=fault_events, truth_faults=source.faults)
+    return summary
+
+
+def _json_default(value):
+    if hasattr(value, "item"):
+        return value.item()
+    if isinstance(value, (np.ndarray, tuple)):
+        return list(value)
+    return str(value)
+
+
+def _write_trajectories(path: Path, hyps: np.ndarray, labels: np.ndarray, frame_times: list[float], config: Config):
+    """Exported trajectories: gaps interpolated, then Gaussian-smoothed (paper §3.3)."""
+    from liswarm.tracking.trajectory import export_trajectories
+
+    times = np.asarray(frame_times)
+    frame_index = hyps[:, 0].astype(int)
+    rows = {
+        "frame": frame_index,
+        "time_s": np.interp(frame_index, np.arange(len(times)), times) if len(times) else np.zeros(0),
+        "track_id": hyps[:, 1].astype(int),
+        "x": hyps[:, 2],
+        "y": hyps[:, 3],
+        "z": hyps[:, 4],
+    }
+    smooth = export_trajectories(rows, sigma_frames=config.track.smoothing_sigma_frames)
+    cols = ("time_s", "frame", "track_id", "x", "y", "z")
+    with CsvTable(path, cols) as table:
+        if len(smooth["frame"]):
+            table.append(**{c: smooth[c] for c in cols})
+
+
+def _track_metrics(truth: dict, hyps: np.ndarray, labels: np.ndarray) -> dict:
+    """MOT metrics of drone tracks against the simulator's drones in view."""
+    from liswarm.eval.mot import score_tracks
+
+    kind = np.asarray(truth["kind"]).astype(str)
+    keep = kind == "drone"
+    if "in_fov" in truth:
+        keep &= np.asarray(truth["in_fov"]).astype(bool)
+    gt = {"frame": np.asarray(truth["frame"])[keep].astype(int), "id": np.asarray(truth["object_id"])[keep].astype(int)}
+    for axis in "xyz":
+        gt[axis] = np.asarray(truth[axis], np.float64)[keep]
+    drone = np.asarray(labels).astype(str) != "bird"
+    hyp = {"frame": hyps[drone, 0].astype(int), "id": hyps[drone, 1].astype(int)}
+    for j, axis in enumerate("xyz"):
+        hyp[axis] = hyps[drone, 2 + j]
+    return score_tracks(gt, hyp)
+
+
+def _fault_metrics(injected: list, detected: list) -> dict:
+    from liswarm.eval.faults import match_faults
+
+    return match_faults(injected, detected)

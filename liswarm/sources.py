@@ -1,0 +1,143 @@
+"""Where frames come from: a recording file, a folder of frames, a `liswarm simulate` recording
+(frames plus truth), or a scenario simulated in memory (``sim:drones=500,seconds=10``)."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from liswarm.errors import InputError
+
+__all__ = ["Source", "open_source", "parse_scenario_spec"]
+
+
+@dataclass
+class Source:
+    """Frames and, for simulated input, what really happened.
+
+    Attributes:
+        frames: iterable of `liswarm.Frame`.
+        frame_count: number of frames when known (for the progress bar).
+        description: one line for summaries.
+        truth: per object per frame rows (dict of arrays: frame, time_s, object_id, kind, x, y, z, ...).
+        faults: injected fault events (time_s, object_id, kind, x, y, z).
+        plan: the show plan (``.positions(t_s)``), when known.
+    """
+
+    frames: Iterable
+    frame_count: int | None
+    description: str
+    truth: dict | None = None
+    faults: list | None = None
+    plan: object | None = None
+
+
+def parse_scenario_spec(spec: str) -> dict:
+    """``sim:drones=500,birds=10,seconds=5`` → {"drones": 500, ...} (numbers parsed, strings kept)."""
+    body = spec.split(":", 1)[1] if ":" in spec else ""
+    values: dict = {}
+    for item in filter(None, (s.strip() for s in body.split(","))):
+        if "=" not in item:
+            raise InputError(f"scenario {spec!r}: expected key=value, got {item!r}")
+        key, raw = (s.strip() for s in item.split("=", 1))
+        try:
+            value = int(raw)
+        except ValueError:
+            try:
+                value = float(raw)
+            except ValueError:
+                value = raw
+        values[key] = value
+    return values
+
+
+def _simulated(spec: str, *, device) -> Source:
+    import dataclasses
+
+    from liswarm.sim import ScenarioConfig, simulate
+
+    values = parse_scenario_spec(spec)
+    names = {f.name for f in dataclasses.fields(ScenarioConfig)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise InputError(f"scenario {spec!r}: unknown parameter {unknown[0]!r} (valid: {', '.join(sorted(names))})")
+    sim = simulate(ScenarioConfig(**values), device=device)
+    return Source(
+        frames=sim.frames(),
+        frame_count=sim.frame_count,
+        description=f"simulated scenario {spec}",
+        truth=sim.truth,
+        faults=list(sim.faults),
+        plan=sim.plan,
+    )
+
+
+def read_table_csv(path: Path) -> dict:
+    """A CSV with a header row as a dict of numpy arrays (numeric columns parsed)."""
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        raise InputError(f"{path}: empty table (no header)")
+    header, body = rows[0], rows[1:]
+    columns = {}
+    for j, name in enumerate(header):
+        raw = [r[j] for r in body if len(r) == len(header)]
+        if len(raw) != len(body):
+            raise InputError(f"{path}: a row has a different number of fields than the header")
+        try:
+            columns[name] = np.array([float(v) for v in raw])
+        except ValueError:
+            columns[name] = np.array(raw, dtype=object)
+    return columns
+
+
+def _recording(folder: Path, *, frame_period_s: float, reader) -> Source:
+    from liswarm.io import read_frames
+
+    frames_dir = folder / "frames"
+    truth = read_table_csv(folder / "truth.csv") if (folder / "truth.csv").is_file() else None
+    faults = None
+    if (folder / "faults.csv").is_file():
+        table = read_table_csv(folder / "faults.csv")
+        keys = list(table)
+        faults = [{k: table[k][i] for k in keys} for i in range(len(table[keys[0]]) if keys else 0)]
+    count = len(sorted(p for p in frames_dir.iterdir() if p.is_file())) if frames_dir.is_dir() else None
+    return Source(
+        frames=read_frames(frames_dir, frame_period_s=frame_period_s, reader=reader),
+        frame_count=count,
+        description=f"simulated recording {folder}",
+        truth=truth,
+        faults=faults,
+    )
+
+
+def open_source(input: str, *, frame_period_s: float = 0.1, reader: str | None = None, device=None) -> Source:
+    """Opens INPUT of `liswarm run`.
+
+    Raises:
+        InputError: missing path, empty folder, unknown reader or scenario parameter.
+    """
+    if input.startswith("sim:") or input == "sim":
+        return _simulated(input, device=device)
+    path = Path(input)
+    if not path.exists():
+        raise InputError(f"{path}: no such file or folder")
+    if path.is_dir() and (path / "frames").is_dir() and (path / "scenario.toml").is_file():
+        return _recording(path, frame_period_s=frame_period_s, reader=reader)
+    from liswarm.io import read_frames
+
+    count = None
+    if path.is_dir():
+        files = [p for p in path.iterdir() if p.is_file() and not p.name.startswith(".")]
+        if not files:
+            raise InputError(f"{path}: folder holds no frame files")
+        count = len(files)
+    return Source(
+        frames=read_frames(path, frame_period_s=frame_period_s, reader=reader),
+        frame_count=count,
+        description=str(path),
+    )
