@@ -1,4 +1,4 @@
-"""Warp kernels of the exact hash-grid DBSCAN (wrapper: liswarm/stages/cluster.py).
+"""Warp kernels of the exact DBSCAN, sorted-cell and hash-grid searches (wrapper: liswarm/stages/cluster.py).
 
 Semantics follow scikit-learn: q is a neighbour of p when ||p - q|| <= eps (p counts itself), a
 point is core with at least ``min_points`` neighbours, clusters are numbered by their smallest core
@@ -6,7 +6,9 @@ index and a border point joins the cluster of smallest number among its core nei
 
 Distances are tested in float32 first; pairs whose squared distance lies within a relative 1e-5 of
 eps^2 are re-tested in float64 from the float32 coordinates, the arithmetic scikit-learn uses, so
-near-ties are decided the same way.
+near-ties are decided the same way. (On CUDA the compiler may fuse that float64 sum into FMAs;
+this can only matter for a squared distance within one float64 ulp of eps^2 that is not exactly
+representable, a case random or grid-aligned data does not produce.)
 """
 
 import warp as wp
@@ -36,7 +38,7 @@ def _within_eps(
 
 @wp.func
 def _find_root(parent: wp.array(dtype=wp.int32), i: int):
-    # parents always point to smaller indices, so a stale read can only delay, never loop;
+    # parents always have a smaller input index, so a stale read can only delay, never loop;
     # path halving writes only ancestors, which is a benign race
     p = parent[i]
     while p != i:
@@ -49,16 +51,19 @@ def _find_root(parent: wp.array(dtype=wp.int32), i: int):
 
 
 @wp.func
-def _union(parent: wp.array(dtype=wp.int32), a: int, b: int):
-    # hook the larger root under the smaller: every final root is the smallest index of its set,
-    # whatever order the threads run in
+def _union(parent: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32), a: int, b: int):
+    # hook the root of larger input index under the smaller: every final root is the point of
+    # smallest input index in its set, whatever order the threads run in
     while True:
         ra = _find_root(parent, a)
         rb = _find_root(parent, b)
         if ra == rb:
             return
-        lo = wp.min(ra, rb)
-        hi = wp.max(ra, rb)
+        lo = ra
+        hi = rb
+        if order[rb] < order[ra]:
+            lo = rb
+            hi = ra
         old = wp.atomic_cas(parent, hi, hi, lo)
         if old == hi:
             return
@@ -68,10 +73,25 @@ def _union(parent: wp.array(dtype=wp.int32), a: int, b: int):
 
 
 @wp.kernel
-def mark_core_points(
+def gather_points_by_cell(
     grid: wp.uint64,
-    points: wp.array(dtype=wp.vec3),  # [n] positions [m]
-    eps: float,  # query radius [m] (slightly above eps so no neighbour's cell is missed)
+    points: wp.array(dtype=wp.vec3),  # [n] positions in input order [m]
+    # outputs
+    sorted_out: wp.array(dtype=wp.vec3),  # [n] positions in grid-cell order [m]
+    order_out: wp.array(dtype=wp.int32),  # [n] input index of each sorted point
+):
+    # working in cell order makes every neighbour loop read contiguous memory
+    t = wp.tid()
+    i = wp.hash_grid_point_id(grid, t)
+    sorted_out[t] = points[i]
+    order_out[t] = i
+
+
+@wp.kernel
+def mark_core_points(
+    grid: wp.uint64,  # built on the cell-sorted points
+    points: wp.array(dtype=wp.vec3),  # [n] cell-sorted positions [m]
+    radius: float,  # query radius [m]: eps plus a rounding margin so no neighbour's cell is missed
     eps2_lo: float,
     eps2_hi: float,
     eps2_64: wp.float64,
@@ -80,11 +100,10 @@ def mark_core_points(
     core_out: wp.array(dtype=wp.int32),  # [n] 1 = core
     parent_out: wp.array(dtype=wp.int32),  # [n] union-find parent, set to self
 ):
-    t = wp.tid()
-    i = wp.hash_grid_point_id(grid, t)  # visit points cell by cell for coherent memory access
+    i = wp.tid()
     p = points[i]
     count = int(0)
-    query = wp.hash_grid_query(grid, p, eps)
+    query = wp.hash_grid_query(grid, p, radius)
     j = int(0)
     while wp.hash_grid_query_next(query, j):
         if _within_eps(p, points[j], eps2_lo, eps2_hi, eps2_64):
@@ -102,41 +121,45 @@ def mark_core_points(
 def union_core_points(
     grid: wp.uint64,
     points: wp.array(dtype=wp.vec3),
-    eps: float,
+    radius: float,
     eps2_lo: float,
     eps2_hi: float,
     eps2_64: wp.float64,
     core: wp.array(dtype=wp.int32),
+    order: wp.array(dtype=wp.int32),  # [n] input index of each sorted point
     # outputs
     parent_out: wp.array(dtype=wp.int32),
 ):
-    t = wp.tid()
-    i = wp.hash_grid_point_id(grid, t)
+    i = wp.tid()
     if core[i] == 0:
         return
     p = points[i]
-    query = wp.hash_grid_query(grid, p, eps)
+    query = wp.hash_grid_query(grid, p, radius)
     j = int(0)
     while wp.hash_grid_query_next(query, j):
-        # each core pair once, from its larger index
+        # each core pair once, from its larger sorted index
         if j < i and core[j] != 0:
-            # cheap test first: already in one set (the common case inside a dense cluster)
-            if parent_out[j] != parent_out[i] or parent_out[i] == i:
+            # cheap test first: one parent means one set (the common case inside a cluster)
+            if parent_out[j] != parent_out[i]:
                 if _within_eps(p, points[j], eps2_lo, eps2_hi, eps2_64):
-                    _union(parent_out, i, j)
+                    _union(parent_out, order, i, j)
 
 
 @wp.kernel
 def flatten_roots(
     core: wp.array(dtype=wp.int32),
+    order: wp.array(dtype=wp.int32),
+    count: wp.array(dtype=wp.int32),
     # outputs
     parent_out: wp.array(dtype=wp.int32),
-    root_out: wp.array(dtype=wp.int32),  # [n] root of a core point, -1 otherwise
+    root_out: wp.array(dtype=wp.int32),  # [n] input index of a core point's root, -1 otherwise
 ):
     i = wp.tid()
+    if i >= count[0]:
+        return
     r = int(-1)
     if core[i] != 0:
-        r = _find_root(parent_out, i)
+        r = order[_find_root(parent_out, i)]
     root_out[i] = r
 
 
@@ -144,7 +167,7 @@ def flatten_roots(
 def assign_border_points(
     grid: wp.uint64,
     points: wp.array(dtype=wp.vec3),
-    eps: float,
+    radius: float,
     eps2_lo: float,
     eps2_hi: float,
     eps2_64: wp.float64,
@@ -152,13 +175,12 @@ def assign_border_points(
     # outputs
     root_out: wp.array(dtype=wp.int32),  # read at core points, written at the others
 ):
-    t = wp.tid()
-    i = wp.hash_grid_point_id(grid, t)
+    i = wp.tid()
     if core[i] != 0:
         return
     p = points[i]
     best = int(-1)
-    query = wp.hash_grid_query(grid, p, eps)
+    query = wp.hash_grid_query(grid, p, radius)
     j = int(0)
     while wp.hash_grid_query_next(query, j):
         if core[j] != 0:
@@ -170,15 +192,30 @@ def assign_border_points(
 
 
 @wp.kernel
-def flag_cluster_roots(
-    core: wp.array(dtype=wp.int32),
-    root: wp.array(dtype=wp.int32),
+def scatter_to_input_order(
+    core: wp.array(dtype=wp.int32),  # [n] sorted order
+    root: wp.array(dtype=wp.int32),  # [n] sorted order
+    order: wp.array(dtype=wp.int32),
+    count: wp.array(dtype=wp.int32),
     # outputs
-    flag_out: wp.array(dtype=wp.int32),  # [n] 1 where a cluster's smallest core index sits
+    core_out: wp.array(dtype=wp.int32),  # [n] input order
+    root_out: wp.array(dtype=wp.int32),  # [n] input order
+    flag_out: wp.array(dtype=wp.int32),  # [n] input order: 1 where a cluster's smallest core index sits
 ):
-    i = wp.tid()
+    t = wp.tid()
+    if t >= count[0]:
+        # rows past the count (a capacity-wide launch): no cluster starts there
+        core_out[t] = 0
+        root_out[t] = -1
+        flag_out[t] = 0
+        return
+    i = order[t]
+    c = core[t]
+    r = root[t]
+    core_out[i] = c
+    root_out[i] = r
     f = 0
-    if core[i] != 0 and root[i] == i:
+    if c != 0 and r == i:
         f = 1
     flag_out[i] = f
 
@@ -188,12 +225,17 @@ def write_cluster_labels(
     root: wp.array(dtype=wp.int32),
     rank: wp.array(dtype=wp.int32),  # exclusive scan of the root flags
     flag: wp.array(dtype=wp.int32),
-    n: int,
+    count: wp.array(dtype=wp.int32),  # [1] points (threads beyond it return)
     # outputs
     labels_out: wp.array(dtype=wp.int32),  # [n] cluster number, -1 = noise
     cluster_count_out: wp.array(dtype=wp.int32),  # [1]
 ):
     i = wp.tid()
+    n = count[0]
+    if i >= n:
+        if i == 0:
+            cluster_count_out[0] = 0  # an empty frame
+        return
     r = root[i]
     label = int(-1)
     if r >= 0:
@@ -213,3 +255,265 @@ def check_finite_points(
     p = points[i]
     if not (wp.isfinite(p[0]) and wp.isfinite(p[1]) and wp.isfinite(p[2])):
         wp.atomic_min(bad_out, 0, i)
+
+
+@wp.kernel
+def max_abs_coordinate(
+    points: wp.array(dtype=wp.vec3),
+    # outputs
+    bound_out: wp.array(dtype=float),  # [1] largest |coordinate| [m]
+):
+    i = wp.tid()
+    p = points[i]
+    wp.atomic_max(bound_out, 0, wp.max(wp.abs(p[0]), wp.max(wp.abs(p[1]), wp.abs(p[2]))))
+
+
+# ---- sorted-cell neighbour search ------------------------------------------------------------
+# Points sorted by a 64-bit cell key (x, y, z: `bits` each, offset by 2^(bits-1)) make the three cells
+# (x+dx, y+dy, z-1..z+1) one contiguous run of sorted points; each cell stores its 9 runs, so a
+# neighbour loop is 9 tight index ranges instead of a hash-grid iterator (no aliasing either).
+
+
+
+@wp.func
+def _pack_cell(ix: int, iy: int, iz: int, bits: int):
+    # bits <= 21; the wrapper checks that every coordinate fits with two cells to spare
+    offset = 1 << (bits - 1)
+    b = wp.int64(bits)
+    return (wp.int64(ix + offset) << (b + b)) | (wp.int64(iy + offset) << b) | wp.int64(iz + offset)
+
+
+@wp.func
+def _lower_bound(keys: wp.array(dtype=wp.int64), n: int, key: wp.int64):
+    lo = int(0)
+    hi = n
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if keys[mid] < key:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@wp.kernel
+def compute_cell_keys(
+    points: wp.array(dtype=wp.vec3),  # [n] input order [m]
+    count: wp.array(dtype=wp.int32),
+    cell_width: float,  # eps plus the rounding margin [m]; |coordinate| / width < 2^(bits-1) - 4
+    bits: int,  # key bits per axis
+    # outputs
+    keys_out: wp.array(dtype=wp.int64),  # [2n] (radix sort scratch)
+    index_out: wp.array(dtype=wp.int32),  # [2n]
+):
+    i = wp.tid()
+    index_out[i] = i
+    if i >= count[0]:
+        # rows past the count sort last: all key bits set, a pattern no cell in range has
+        keys_out[i] = (wp.int64(1) << wp.int64(3 * bits)) - wp.int64(1)
+        return
+    p = points[i]
+    ix = int(wp.floor(p[0] / cell_width))
+    iy = int(wp.floor(p[1] / cell_width))
+    iz = int(wp.floor(p[2] / cell_width))
+    keys_out[i] = _pack_cell(ix, iy, iz, bits)
+
+
+@wp.kernel
+def gather_points_by_key(
+    keys: wp.array(dtype=wp.int64),  # [n] sorted
+    index: wp.array(dtype=wp.int32),  # [n] input index per sorted key
+    points: wp.array(dtype=wp.vec3),
+    count: wp.array(dtype=wp.int32),
+    # outputs
+    sorted_out: wp.array(dtype=wp.vec3),
+    order_out: wp.array(dtype=wp.int32),
+    cell_start_out: wp.array(dtype=wp.int32),  # [n] 1 where a cell's run begins
+):
+    t = wp.tid()
+    if t >= count[0]:
+        cell_start_out[t] = 0
+        return
+    i = index[t]
+    sorted_out[t] = points[i]
+    order_out[t] = i
+    s = 0
+    if t == 0:
+        s = 1
+    elif keys[t] != keys[t - 1]:
+        s = 1
+    cell_start_out[t] = s
+
+
+@wp.kernel
+def list_cells(
+    keys: wp.array(dtype=wp.int64),  # [n] sorted
+    cell_start: wp.array(dtype=wp.int32),
+    cell_id: wp.array(dtype=wp.int32),  # [n] inclusive scan of cell_start (cell number + 1)
+    count: wp.array(dtype=wp.int32),
+    # outputs
+    cell_key_out: wp.array(dtype=wp.int64),  # [cells] key of each occupied cell, ascending
+    cell_begin_out: wp.array(dtype=wp.int32),  # [cells] first sorted point of the cell
+    cell_end_out: wp.array(dtype=wp.int32),  # [cells] one past its last
+):
+    t = wp.tid()
+    n = count[0]
+    if t >= n:
+        return
+    c = cell_id[t] - 1
+    if cell_start[t] != 0:
+        cell_key_out[c] = keys[t]
+        cell_begin_out[c] = t
+    if t == n - 1:
+        cell_end_out[c] = n
+    elif cell_start[t + 1] != 0:
+        cell_end_out[c] = t + 1
+
+
+@wp.kernel
+def find_neighbor_runs(
+    cell_key: wp.array(dtype=wp.int64),
+    cell_begin: wp.array(dtype=wp.int32),
+    cell_end: wp.array(dtype=wp.int32),
+    cell_start: wp.array(dtype=wp.int32),
+    cell_id: wp.array(dtype=wp.int32),
+    count: wp.array(dtype=wp.int32),
+    bits: int,
+    # outputs
+    runs_out: wp.array2d(dtype=wp.vec2i),  # [cells, 9] sorted-point ranges [begin, end)
+):
+    t = wp.tid()
+    n = count[0]
+    if t >= n:
+        return
+    if cell_start[t] == 0:
+        return
+    cells = cell_id[n - 1]
+    c = cell_id[t] - 1
+    key = cell_key[c]
+    offset = 1 << (bits - 1)
+    sh = wp.int64(bits)
+    mask = (wp.int64(1) << sh) - wp.int64(1)
+    iz = int(key & mask) - offset
+    iy = int((key >> sh) & mask) - offset
+    ix = int(key >> (sh + sh)) - offset
+    r = int(0)
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            hi_key = _pack_cell(ix + dx, iy + dy, iz + 1, bits)
+            m = _lower_bound(cell_key, cells, _pack_cell(ix + dx, iy + dy, iz - 1, bits))
+            b = int(0)
+            e = int(0)
+            # the row's (at most 3) occupied cells are consecutive in key order and in points
+            if m < cells:
+                if cell_key[m] <= hi_key:
+                    b = cell_begin[m]
+                    e = cell_end[m]
+                    m += 1
+                    while m < cells:
+                        if cell_key[m] > hi_key:
+                            break
+                        e = cell_end[m]
+                        m += 1
+            runs_out[c, r] = wp.vec2i(b, e)
+            r += 1
+
+
+@wp.kernel
+def mark_core_points_cells(
+    points: wp.array(dtype=wp.vec3),  # [n] cell-sorted [m]
+    cell_id: wp.array(dtype=wp.int32),
+    runs: wp.array2d(dtype=wp.vec2i),
+    point_count: wp.array(dtype=wp.int32),  # [1] points (threads beyond it return)
+    eps2_lo: float,
+    eps2_hi: float,
+    eps2_64: wp.float64,
+    min_points: int,
+    # outputs
+    core_out: wp.array(dtype=wp.int32),
+    parent_out: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    if i >= point_count[0]:
+        return
+    p = points[i]
+    c = cell_id[i] - 1
+    count = int(0)
+    for r in range(9):
+        run = runs[c, r]
+        for j in range(run[0], run[1]):
+            if _within_eps(p, points[j], eps2_lo, eps2_hi, eps2_64):
+                count += 1
+                if count >= min_points:
+                    break
+        if count >= min_points:
+            break  # early exit: core is all we need to know
+    core = 0
+    if count >= min_points:
+        core = 1
+    core_out[i] = core
+    parent_out[i] = i
+
+
+@wp.kernel
+def union_core_points_cells(
+    points: wp.array(dtype=wp.vec3),
+    cell_id: wp.array(dtype=wp.int32),
+    runs: wp.array2d(dtype=wp.vec2i),
+    point_count: wp.array(dtype=wp.int32),  # [1] points (threads beyond it return)
+    eps2_lo: float,
+    eps2_hi: float,
+    eps2_64: wp.float64,
+    core: wp.array(dtype=wp.int32),
+    order: wp.array(dtype=wp.int32),
+    # outputs
+    parent_out: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    if i >= point_count[0]:
+        return
+    if core[i] == 0:
+        return
+    p = points[i]
+    c = cell_id[i] - 1
+    for r in range(9):
+        run = runs[c, r]
+        # each core pair once, from its larger sorted index: runs are sorted, so clip them at i
+        for j in range(run[0], wp.min(run[1], i)):
+            if core[j] != 0:
+                # cheap test first: one parent means one set (the common case inside a cluster)
+                if parent_out[j] != parent_out[i]:
+                    if _within_eps(p, points[j], eps2_lo, eps2_hi, eps2_64):
+                        _union(parent_out, order, i, j)
+
+
+@wp.kernel
+def assign_border_points_cells(
+    points: wp.array(dtype=wp.vec3),
+    cell_id: wp.array(dtype=wp.int32),
+    runs: wp.array2d(dtype=wp.vec2i),
+    point_count: wp.array(dtype=wp.int32),  # [1] points (threads beyond it return)
+    eps2_lo: float,
+    eps2_hi: float,
+    eps2_64: wp.float64,
+    core: wp.array(dtype=wp.int32),
+    # outputs
+    root_out: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    if i >= point_count[0]:
+        return
+    if core[i] != 0:
+        return
+    p = points[i]
+    c = cell_id[i] - 1
+    best = int(-1)
+    for r in range(9):
+        run = runs[c, r]
+        for j in range(run[0], run[1]):
+            if core[j] != 0:
+                rj = root_out[j]
+                if best < 0 or rj < best:
+                    if _within_eps(p, points[j], eps2_lo, eps2_hi, eps2_64):
+                        best = rj
+    root_out[i] = best

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import sys
 
-import click
 import typer
 
 from liswarm import __version__
@@ -54,19 +53,17 @@ _register()
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: returns the exit status (0 ok, 2 bad input or usage, 130 interrupted)."""
+    """Entry point: returns the exit status (0 ok, 2 bad input or usage, 130 interrupted).
+
+    Usage errors (unknown option, bad value) are printed by the CLI framework itself in
+    standalone mode; a liswarm `InputError` is printed here as one line without a traceback.
+    """
     try:
-        app(args=argv, prog_name="liswarm", standalone_mode=False)
-    except click.exceptions.Exit as exc:
-        return exc.exit_code
-    except click.exceptions.UsageError as exc:
-        # click's one-line usage error ("No such option: --foo") with the usage line above it
-        exc.show()
-        return 2
-    except click.exceptions.ClickException as exc:
-        exc.show()
-        return exc.exit_code
-    except (click.exceptions.Abort, KeyboardInterrupt):
+        app(args=argv, prog_name="liswarm", standalone_mode=True)
+    except SystemExit as exc:
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 1)
+    except KeyboardInterrupt:
         print("liswarm: interrupted", file=sys.stderr)
         return 130
     except InputError as exc:

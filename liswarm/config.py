@@ -42,6 +42,9 @@ class PreprocessConfig:
     ground_iterations: int = 256  # RANSAC hypotheses, scored in parallel
     ground_distance_m: float = 0.15  # inlier band around the plane
     ground_min_inlier_fraction: float = 0.05  # fewer inliers: no plane found, nothing removed
+    ground_max_tilt_deg: float = 30.0  # steeper planes (walls) are not ground hypotheses
+    ground_max_depth_m: float = 100.0  # ground passes below the sensor, at most this far (not a drone layer above)
+    ground_sample_points: int = 8192  # points scoring each hypothesis (a fixed stride subsample)
     height_min_m: float = 2.0  # keep points at least this far above the fitted ground
     seed: int = 0
 
@@ -69,7 +72,9 @@ class AccumulateConfig:
 
     range_edges_m: tuple[float, ...] = (50.0, 100.0, 150.0)
     frames: tuple[int, ...] = (1, 3, 5, 10)  # one more than edges: near → far
-    motion_compensation: bool = True
+    motion_compensation: bool = True  # shift older points by the cluster's estimated velocity
+    gate_m: float = 2.0  # a cluster continues the previous frame's nearest one within this [m]
+    sample_points: int = 64  # points per cluster in the padded [C, n, 4] output
 
 
 @dataclass
@@ -86,12 +91,16 @@ class ClassifyConfig:
 class TrackConfig:
     """Kalman + Hungarian multi-object tracker."""
 
-    motion_model: str = "constant_velocity"
-    gate_m: float = 1.5
+    motion_model: str = "constant_velocity"  # constant_position | constant_velocity | constant_acceleration
+    cost: str = "mahalanobis"  # mahalanobis (innovation log-likelihood) | euclidean
+    gate_m: float = 1.5  # hard gate on the distance to the prediction
+    gate_sigma: float = 5.0  # and on the Mahalanobis distance (mahalanobis cost only)
     confirm_hits: int = 3
-    max_missed_frames: int = 10
+    max_missed_frames: int = 10  # a confirmed track coasts this many frames before deletion
+    tentative_max_missed: int = 1  # a tentative one only this many
     process_noise: float = 2.0  # acceleration spectral density [m²/s³]
-    measurement_noise_m: float = 0.1
+    measurement_noise_m: float = 0.15  # centroid noise of one detection [m] (few points at 150-220 m)
+    birth_speed_mps: float = 5.0  # velocity spread of a new track [m/s]
     smoothing_sigma_frames: float = 1.5
 
 
@@ -99,11 +108,27 @@ class TrackConfig:
 class FaultConfig:
     """Fault events: fall, drift, freeze, vanish, split."""
 
-    fall_speed_mps: float = 4.0
-    drift_m: float = 3.0
-    freeze_s: float = 3.0
-    vanish_frames: int = 10
-    split_min_separation_m: float = 0.8
+    fall_speed_mps: float = 4.0  # downward speed (beyond the plan's, when given) that alone is a fall
+    fall_accel_mps2: float = 5.0  # or: a downward acceleration (vs. steady motion / plan) of at least this …
+    fall_sigma: float = 5.5  # … fitted to the raw detections at this many standard errors …
+    fall_min_speed_mps: float = 1.0  # … while sinking at least this fast
+    fall_window_s: float = 0.5  # onsets searched in the last fall_window_s
+    drift_m: float = 3.0  # off the plan (or, without plan, moved this much more than its neighbours)
+    drift_window_s: float = 3.0  # without plan: moved drift_m more than its neighbours in this time
+    drift_speed_mps: float = 0.6  # with plan: moving off the plan this fast …
+    drift_early_m: float = 0.6  # … and already this far off counts before drift_m is reached
+    freeze_s: float = 3.0  # without plan: stopped this long while neighbours move (or after moving)
+    freeze_stop_mps: float = 0.3  # "stopped"
+    freeze_move_mps: float = 1.0  # "moving" (plan or neighbours)
+    freeze_ratio: float = 0.4  # with plan: own speed below this fraction of the plan's …
+    freeze_lag_m: float = 0.3  # … and this far behind its slot
+    vanish_frames: int = 8  # missed this many frames while its neighbours are seen
+    split_radius_m: float = 1.5  # a track born this close to a confirmed one may be a part of it
+    split_min_separation_m: float = 0.6  # … and is one once it moved this far from it
+    split_window_s: float = 1.5  # … within this time of its birth
+    sustain_frames: int = 2  # a condition must hold this many consecutive frames
+    noise_m: float = 0.15  # position noise of one detection [m] (keep = track.measurement_noise_m)
+    neighbour_radius_m: float = 6.0
 
 
 @dataclass

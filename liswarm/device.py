@@ -9,6 +9,11 @@ __all__ = ["init_warp", "resolve_device"]
 _warp_ready = False
 
 
+# Warp's native library prints this on every machine without an NVIDIA driver (CI, laptops);
+# liswarm falls back to the CPU by design, so the line is noise on stderr there.
+_NO_DRIVER_NOTICE = "Could not find or load the NVIDIA CUDA driver"
+
+
 def init_warp():
     """Imports and initialises Warp once, quietly; returns the module."""
     global _warp_ready
@@ -16,9 +21,35 @@ def init_warp():
 
     if not _warp_ready:
         wp.config.quiet = True
-        wp.init()
+        _init_filtering_native_stderr(wp)
         _warp_ready = True
     return wp
+
+
+def _init_filtering_native_stderr(wp) -> None:
+    """Runs ``wp.init()`` with the process's fd 2 captured; re-emits all but the no-driver notice."""
+    import os
+    import sys
+    import tempfile
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no real fd 2 (embedded interpreters): init plainly
+        wp.init()
+        return
+    with tempfile.TemporaryFile(mode="w+b") as capture:
+        os.dup2(capture.fileno(), 2)
+        try:
+            wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        capture.seek(0)
+        text = capture.read().decode(errors="replace")
+    kept = [line for line in text.splitlines() if _NO_DRIVER_NOTICE not in line]
+    if kept:
+        print("\n".join(kept), file=sys.stderr)
 
 
 def resolve_device(device=None, like=None) -> str:

@@ -53,7 +53,11 @@ class SwarmPipeline:
         self.device = resolve_device(device)
         self.detector = Detector(self.config, device=self.device)
         self.accumulator = Accumulator(self.config.accumulate, device=self.device)
-        self.classifier = Classifier.load(self.config.classify.weights or None, device=self.device, config=self.config.classify)
+        self.classifier = Classifier.load(
+            self.config.classify.weights or None,
+            device=self.device,
+            unknown_below_points=self.config.classify.unknown_below_points,
+        )
         self.tracker = Tracker(self.config.track)
         self.fault_detector = FaultDetector(self.config.faults, plan=plan)
 

@@ -27,6 +27,7 @@ def run(
     max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Stop after this many frames."),
     no_report: bool = typer.Option(False, "--no-report", help="Skip the PNG/HTML report."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar or table."),
+    rerun: Optional[Path] = typer.Option(None, "--rerun", help="Also write a rerun .rrd recording (viz extra)."),
 ):
     """Detect, recognise and track every drone of INPUT; write CSVs, summary.json and a report."""
     from liswarm.config import load_config
@@ -40,7 +41,7 @@ def run(
     cfg = load_config(config)
     dev = resolve_device(device)
     source = open_source(input, frame_period_s=1.0 / frame_rate, reader=reader, device=dev)
-    summary = run_pipeline(source, out, config=cfg, device=dev, show_progress=not quiet, report=not no_report, max_frames=max_frames)
+    summary = run_pipeline(source, out, config=cfg, device=dev, show_progress=not quiet, report=not no_report, max_frames=max_frames, rerun_path=rerun)
     if not quiet:
         print_summary(summary, out)
 
@@ -53,6 +54,7 @@ def demo(
     seed: int = typer.Option(7, "--seed"),
     out: Path = typer.Option(Path("liswarm-demo"), "--out", help="Output folder."),
     device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda:0."),
+    rerun: Optional[Path] = typer.Option(None, "--rerun", help="Also write a rerun .rrd recording (viz extra)."),
 ):
     """Simulate a drone light show (formations, birds, faults), track it and report."""
     from liswarm.config import Config
@@ -75,7 +77,7 @@ def demo(
         description=f"demo show: {drones} drones, {birds} birds, {seconds:g} s, seed {seed}",
         truth=sim.truth, faults=list(sim.faults), plan=sim.plan,
     )
-    summary = run_pipeline(source, out, config=Config(), device=dev)
+    summary = run_pipeline(source, out, config=Config(), device=dev, rerun_path=rerun)
     print_summary(summary, out)
 
 

@@ -18,6 +18,7 @@ from liswarm.config import Config, write_config
 from liswarm.errors import InputError
 from liswarm.pipeline import STAGES, SwarmPipeline
 from liswarm.progress import progress
+from liswarm.report.viewer import open_viewer
 from liswarm.report.tables import DETECTION_COLUMNS, FAULT_COLUMNS, TRACK_COLUMNS, CsvTable
 from liswarm.sources import Source
 
@@ -58,6 +59,7 @@ def run_pipeline(
     show_progress: bool = True,
     report: bool = True,
     max_frames: int | None = None,
+    rerun_path: str | Path | None = None,
 ) -> dict:
     """Runs every frame of ``source`` and writes the outputs; returns the summary dict."""
     config = config or Config()
@@ -65,6 +67,7 @@ def run_pipeline(
     out.mkdir(parents=True, exist_ok=True)
     write_config(config, out)
     pipeline = SwarmPipeline(config, device=device, plan=source.plan)
+    viewer = open_viewer(rerun_path)
 
     timings: dict[str, list[float]] = {name: [] for name in STAGES}
     timings["total"] = []
@@ -87,6 +90,7 @@ def run_pipeline(
             timings["total"].append((time.perf_counter() - t0) * 1e3)
             for name, ms in result.timings_ms.items():
                 timings.setdefault(name, []).append(ms)
+            viewer.log_frame(frame, result)
             frames += 1
             points += result.points_in
             frame_times.append(frame.time_s)
@@ -116,6 +120,7 @@ def run_pipeline(
                 flt_csv.append(time_s=ev.time_s, track_id=ev.track_id, kind=ev.kind, x=ev.x, y=ev.y, z=ev.z, detail=ev.detail)
                 fault_events.append(ev)
 
+    viewer.close()
     if frames == 0:
         raise InputError(f"{source.description}: no frames to process")
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import importlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -17,6 +16,7 @@ __all__ = [
     "Cloud",
     "bad",
     "cloud_to_frame",
+    "make_frame",
     "optional_import",
     "reframe",
     "split_time_field",
@@ -25,10 +25,16 @@ __all__ = [
 # A time field whose largest value is at most this many seconds is taken as offsets within the
 # sweep (Ouster `t`, Livox `offset_time`); larger values are absolute times (epoch or since boot).
 RELATIVE_TIME_MAX_S = 10.0
+_BIN_EPS = 1e-6  # [frame periods]
+_BIN_MAX = 2.0**62  # frame numbers beyond this cannot be real times (and would overflow int64)
 
 
 def bad(path, where: str, message: str) -> InputError:
     """One-line `InputError` naming the file, the place in it (byte offset, message index) and the fault."""
+    # library errors can span lines (rosbags quotes message definitions): keep one short line
+    message = " ".join(str(message).split())
+    if len(message) > 300:
+        message = message[:297] + "..."
     return InputError(f"{path}: {where}: {message}" if where else f"{path}: {message}")
 
 
@@ -63,7 +69,7 @@ class Cloud:
 
 
 def split_time_field(values: np.ndarray, *, integer_ns: bool | None = None) -> tuple[np.ndarray, float | None]:
-    """Turns a per-point time field into (offsets [s] float64, frame start [s] or None).
+    """Turns a per-point time field into (offsets [s], frame start [s] or None).
 
     Integer fields are nanoseconds (Ouster `t`, Livox `offset_time`); float fields are seconds,
     unless their magnitude only makes sense as nanoseconds (> 1e11). Values up to
@@ -72,6 +78,10 @@ def split_time_field(values: np.ndarray, *, integer_ns: bool | None = None) -> t
     """
     if integer_ns is None:
         integer_ns = values.dtype.kind in "iu"
+    if not integer_ns and values.dtype.kind == "f" and values.size:
+        lo, hi = values.min(), values.max()  # NaN propagates: then the general path below
+        if np.isfinite(lo) and np.isfinite(hi) and hi <= RELATIVE_TIME_MAX_S and max(-lo, hi) <= 1e11:
+            return values, None  # offsets in seconds already (the common case): no conversion pass
     t = values.astype(np.float64)
     finite = np.isfinite(t)
     if not finite.any():
@@ -84,19 +94,68 @@ def split_time_field(values: np.ndarray, *, integer_ns: bool | None = None) -> t
     return t - start, start
 
 
+def make_frame(points, reflectivity=None, offset_s=None, *, time_s: float, index: int, source: str,
+               dropped_invalid: int = 0, dropped_empty: int = 0) -> Frame:
+    """`Frame.from_arrays(..., drop_zero_rows=True)` for reader output, column-wise for speed.
+
+    Same rules: rows with a NaN/inf coordinate or offset are dropped and counted in
+    ``dropped_invalid``, (0, 0, 0) rows in ``dropped_empty``; missing reflectivity is NaN,
+    missing offsets 0. Tests compare it with `Frame.from_arrays`. It tests the three columns
+    separately because NumPy's row-wise ``all(axis=1)`` over [N, 3] runs ~10x slower.
+    """
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] != 3 or pts.dtype.kind not in "fiu":
+        raise InputError(f"{source}: points: expected numeric shape [N, 3], got {pts.dtype} {list(pts.shape)}")
+    pts = pts.astype(np.float32, copy=False)
+    n = pts.shape[0]
+    refl = (np.full(n, np.nan, np.float32) if reflectivity is None
+            else np.asarray(reflectivity).astype(np.float32, copy=False))
+    offs = np.zeros(n, np.float32) if offset_s is None else np.asarray(offset_s).astype(np.float32, copy=False)
+    if refl.shape != (n,) or offs.shape != (n,):
+        raise InputError(f"{source}: reflectivity/offset_s must have {n} rows, got {refl.shape} and {offs.shape}")
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    if np.isfinite(pts).all() and (offset_s is None or np.isfinite(offs).all()):  # one fast pass, usually
+        keep = np.ones(n, bool)
+    else:
+        keep = np.isfinite(x)
+        keep &= np.isfinite(y)
+        keep &= np.isfinite(z)
+        if offset_s is not None:
+            keep &= np.isfinite(offs)
+    invalid = n - int(np.count_nonzero(keep))
+    # (x, y, z) == 0 row by row: compare all at once, then AND the three bytes of each row
+    eq = (pts == 0).view(np.uint8).reshape(n, 3)
+    zero = (eq[:, 0] & eq[:, 1] & eq[:, 2]).view(bool)
+    zero &= keep
+    empty = int(np.count_nonzero(zero))
+    if invalid or empty:
+        keep &= ~zero
+        pts, refl, offs = _select_rows(pts, keep), refl[keep], offs[keep]
+    pts, refl, offs = (_owned(a) for a in (pts, refl, offs))
+    return Frame(points=pts, reflectivity=refl, offset_s=offs, time_s=float(time_s), index=int(index),
+                 dropped_invalid=invalid + dropped_invalid, dropped_empty=empty + dropped_empty, source=source)
+
+
+def _owned(a: np.ndarray) -> np.ndarray:
+    """Contiguous and writeable (a view into a read-only file buffer or memmap is copied)."""
+    a = np.ascontiguousarray(a)
+    return a if a.flags.writeable else a.copy()
+
+
+def _select_rows(pts: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """``pts[keep]`` for an [N, 3] array: masking whole-row records is ~10x faster in NumPy."""
+    pts = np.ascontiguousarray(pts)
+    rows = pts.view(np.dtype((np.void, 3 * pts.dtype.itemsize))).reshape(-1)
+    return rows[keep].view(pts.dtype).reshape(-1, 3)
+
+
 def cloud_to_frame(cloud: Cloud, *, index: int, default_time_s: float, source: str) -> Frame:
     """A `Frame` from a reader's cloud: drops and counts NaN/inf and (0, 0, 0) rows."""
-    frame = Frame.from_arrays(
-        cloud.points,
-        reflectivity=cloud.reflectivity,
-        offset_s=cloud.offset_s,
-        time_s=default_time_s if cloud.time_s is None else cloud.time_s,
-        index=index,
-        drop_zero_rows=True,
-        source=source,
-    )
-    frame.dropped_empty += cloud.dropped_empty
-    return frame
+    time_s = default_time_s if cloud.time_s is None else cloud.time_s
+    if not np.isfinite(time_s):
+        raise InputError(f"{source}: frame time is not finite ({time_s})")
+    return make_frame(cloud.points, cloud.reflectivity, cloud.offset_s, time_s=time_s, index=index, source=source,
+                      dropped_empty=cloud.dropped_empty)
 
 
 @dataclass
@@ -133,67 +192,115 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
     late = 0
     index = 0
 
+    inv_period = 1.0 / period
+
+    def bins_of(t: np.ndarray) -> np.ndarray:
+        # a point on a boundary (k·P up to float rounding) opens frame k, not k-1
+        scaled = t * inv_period
+        scaled += _BIN_EPS
+        np.floor(scaled, out=scaled)
+        return scaled.astype(np.int64)
+
+    def boundary(b):  # earliest time of bin b under `bins_of`
+        return (np.asarray(b, np.float64) - _BIN_EPS) * period
+
+    def frame_of(pts, refl, t, a, b, bin_k):
+        nonlocal index, late
+        start = float(bin_k) * period
+        offs = (t[a:b] - start).astype(np.float32)
+        if b > a and offs.min() < 0:  # boundary points (within _BIN_EPS) start at 0
+            np.maximum(offs, 0.0, out=offs)
+        frame = make_frame(pts[a:b], None if refl is None else refl[a:b], offs, time_s=start, index=index,
+                           source=source, dropped_invalid=late)
+        late = 0
+        index += 1
+        return frame
+
     def emit(upto_bin: int | None) -> Iterator[Frame]:
-        nonlocal pending, index, late
+        nonlocal pending
         if not pending:
             return
-        pts = np.concatenate([p[0] for p in pending])
-        refl = None if not has_refl else np.concatenate([p[1] for p in pending])
-        t = np.concatenate([p[2] for p in pending])
-        bins = np.concatenate([p[3] for p in pending])
-        ready = bins < upto_bin if upto_bin is not None else np.ones(bins.shape, bool)
-        if not ready.any():
+        parts = pending
+        if len(parts) == 1:
+            pts, refl, t, bins = parts[0]
+        else:
+            pts = np.concatenate([p[0] for p in parts])
+            refl = None if not has_refl else np.concatenate([p[1] for p in parts])
+            t = np.concatenate([p[2] for p in parts])
+            ordered = all(p[3] is None for p in parts) and all(
+                parts[i][2][-1] <= parts[i + 1][2][0] for i in range(len(parts) - 1))
+            bins = None if ordered else np.concatenate([bins_of(p[2]) if p[3] is None else p[3] for p in parts])
+        if bins is None:
+            # time-ordered points (the usual recording): frames found by binary search on time
+            b0, b1 = int(bins_of(t[:1])[0]), int(bins_of(t[-1:])[0])
+            if b1 - b0 < 4096:
+                split = t.size if upto_bin is None else int(np.searchsorted(t, boundary(upto_bin), side="left"))
+                pending = [(pts[split:], None if refl is None else refl[split:], t[split:], None)] if split < t.size else []
+                if split == 0:
+                    return
+                edges = np.r_[0, np.searchsorted(t[:split], boundary(np.arange(b0 + 1, b1 + 1)), side="left"), split]
+                for k in np.flatnonzero(edges[1:] > edges[:-1]):
+                    yield frame_of(pts, refl, t, int(edges[k]), int(edges[k + 1]), b0 + int(k))
+                return
+            bins = bins_of(t)  # a time jump inside the chunk: per-point bins
+        if bins.size > 1 and (bins[1:] < bins[:-1]).any():  # out-of-order packages: sort once
+            order = np.argsort(bins, kind="stable")
+            pts, t, bins = pts[order], t[order], bins[order]
+            refl = None if refl is None else refl[order]
+        split = bins.size if upto_bin is None else int(np.searchsorted(bins, upto_bin, side="left"))
+        # slices, not masks: the ready part is a prefix of the sorted points
+        pending = [(pts[split:], None if refl is None else refl[split:], t[split:], bins[split:])] if split < bins.size else []
+        if split == 0:
             return
-        r_bins = bins[ready]
-        if r_bins.size > 1 and (r_bins[1:] < r_bins[:-1]).any():
-            order = np.argsort(r_bins, kind="stable")
-        else:  # the usual case, time-ordered packages: no gather needed
-            order = slice(None)
-        r_pts, r_t, r_bins = pts[ready][order], t[ready][order], r_bins[order]
-        r_refl = None if refl is None else refl[ready][order]
-        keep = ~ready
-        pending = [(pts[keep], None if refl is None else refl[keep], t[keep], bins[keep])] if keep.any() else []
-        starts = np.flatnonzero(np.r_[True, r_bins[1:] != r_bins[:-1]])
-        ends = np.r_[starts[1:], r_bins.size]
-        for a, b in zip(starts, ends):
-            start = float(r_bins[a]) * period
-            frame = Frame.from_arrays(
-                r_pts[a:b],
-                reflectivity=None if r_refl is None else r_refl[a:b],
-                offset_s=(r_t[a:b] - start),
-                time_s=start,
-                index=index,
-                drop_zero_rows=True,
-                source=source,
-            )
-            frame.dropped_invalid += late
-            late = 0
-            index += 1
-            yield frame
+        r_bins = bins[:split]
+        cuts = np.r_[0, np.flatnonzero(r_bins[1:] != r_bins[:-1]) + 1, split]
+        for a, b in zip(cuts[:-1].tolist(), cuts[1:].tolist()):
+            yield frame_of(pts, refl, t, a, b, int(r_bins[a]))
 
     for chunk in chunks:
-        if chunk.time_s.size == 0:
+        t = chunk.time_s
+        if t.size == 0:
             continue
         if has_refl is None:
             has_refl = chunk.reflectivity is not None
-        finite = np.isfinite(chunk.time_s)
-        bins = np.full(chunk.time_s.shape, np.iinfo(np.int64).min, np.int64)
-        bins[finite] = np.floor(chunk.time_s[finite] / period).astype(np.int64)
-        valid = finite.copy()
-        if emitted_upto is not None:
-            valid &= bins >= emitted_upto
-        late += int((~valid).sum())
         refl = chunk.reflectivity if has_refl else None
-        if has_refl and refl is None:
-            refl = np.full(chunk.time_s.shape, np.nan, np.float32)
-        if not valid.all():
-            pending.append((chunk.points[valid], None if refl is None else refl[valid], chunk.time_s[valid], bins[valid]))
+        if has_refl and refl is None:  # a chunk without reflectivity in a file that has it
+            refl = np.full(t.shape, np.nan, np.float32)
+        pts = chunk.points
+        # sorted and finite (NaN fails the comparison) within the int64 frame range: no per-point bins
+        ordered = (t.size < 2 or bool((t[1:] >= t[:-1]).all())) and abs(t[0]) * inv_period < _BIN_MAX \
+            and abs(t[-1]) * inv_period < _BIN_MAX
+        if ordered:
+            lo, hi = int(bins_of(t[:1])[0]), int(bins_of(t[-1:])[0])
+            if emitted_upto is not None and lo < emitted_upto:  # a prefix older than an emitted frame
+                cut = int(np.searchsorted(t, boundary(emitted_upto), side="left"))
+                late += cut
+                pts, t = pts[cut:], t[cut:]
+                refl = None if refl is None else refl[cut:]
+                if t.size == 0:
+                    continue
+            pending.append((pts, refl, t, None))
         else:
-            pending.append((chunk.points, refl, chunk.time_s, bins))
-        if not valid.any():
-            continue
+            scaled = t * inv_period
+            if not (np.abs(scaled) < _BIN_MAX).all():  # rare: drop points without a usable time (NaN, absurd)
+                finite = np.abs(scaled) < _BIN_MAX
+                late += int(t.size - np.count_nonzero(finite))
+                pts, t = _select_rows(pts, finite), t[finite]
+                refl = None if refl is None else refl[finite]
+                if t.size == 0:
+                    continue
+            bins = bins_of(t)
+            if emitted_upto is not None and int(bins.min()) < emitted_upto:  # older than an emitted frame
+                valid = bins >= emitted_upto
+                late += int(t.size - np.count_nonzero(valid))
+                pts, t, bins = _select_rows(pts, valid), t[valid], bins[valid]
+                refl = None if refl is None else refl[valid]
+                if t.size == 0:
+                    continue
+            hi = int(bins.max())
+            pending.append((pts, refl, t, bins))
         # one period of slack for out-of-order packages before a bin is closed
-        upto = int(bins[valid].max()) - 1
+        upto = hi - 1
         if emitted_upto is None or upto > emitted_upto:
             yield from emit(upto)
             emitted_upto = upto

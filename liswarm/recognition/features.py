@@ -33,6 +33,7 @@ FEATURE_NAMES = (
     "has_reflectivity",
     "range_m",
     "frames",
+    "speed_mps",  # estimated from the cluster's centroid chain
     "degenerate",
 )
 
@@ -130,7 +131,9 @@ def _boundary_faces(tets: np.ndarray) -> np.ndarray:
     return faces[counts[inverse] == 1]
 
 
-def cluster_features(points, reflectivity=None, *, radius_m: float = 0.3, range_m: float = 0.0, frames: int = 1) -> np.ndarray:
+def cluster_features(
+    points, reflectivity=None, *, radius_m: float = 0.3, range_m: float = 0.0, frames: int = 1, speed_mps: float = 0.0
+) -> np.ndarray:
     """The `FEATURE_NAMES` vector of one cluster.
 
     Args:
@@ -139,6 +142,7 @@ def cluster_features(points, reflectivity=None, *, radius_m: float = 0.3, range_
         radius_m: alpha-shape radius (1/alpha) [m].
         range_m: cluster range from the sensor [m].
         frames: frames accumulated into the point set.
+        speed_mps: estimated speed [m/s].
 
     Returns:
         float32 [len(FEATURE_NAMES)].
@@ -146,7 +150,7 @@ def cluster_features(points, reflectivity=None, *, radius_m: float = 0.3, range_
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     n = len(pts)
     out = dict.fromkeys(FEATURE_NAMES, 0.0)
-    out.update(point_count=n, log_point_count=np.log1p(n), range_m=range_m, frames=frames)
+    out.update(point_count=n, log_point_count=np.log1p(n), range_m=range_m, frames=frames, speed_mps=speed_mps)
     if n >= 2:
         centred = pts - pts.mean(axis=0)
         eig, vec = np.linalg.eigh(centred.T @ centred / n)
@@ -178,11 +182,15 @@ def sample_features(samples, *, radius_m: float = 0.3) -> np.ndarray:
     padded network input.
     """
     pts, counts = samples.numpy_points(), samples.numpy_counts()
+    speed = np.linalg.norm(samples.velocity, axis=1)
     rows = []
     for c in range(len(counts)):
-        k = int(counts[c])
-        p = pts[c, :k]
-        rows.append(
-            cluster_features(p[:, :3], p[:, 3], radius_m=radius_m, range_m=float(samples.range_m[c]), frames=int(samples.frames[c]))
+        p = pts[c, : int(counts[c])]
+        row = cluster_features(
+            p[:, :3], p[:, 3], radius_m=radius_m, range_m=float(samples.range_m[c]), frames=int(samples.frames[c]),
+            speed_mps=float(speed[c]),
         )
+        row[0] = samples.point_total[c]  # the real size, not the sampled one
+        row[1] = np.log1p(samples.point_total[c])
+        rows.append(row)
     return np.stack(rows) if rows else np.zeros((0, len(FEATURE_NAMES)), np.float32)

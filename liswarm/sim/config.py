@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -50,7 +51,11 @@ class SensorConfig:
             returns half of the beams that hit it; the signal falls as reflectivity·cosθ/r².
         detection_steepness: exponent k of the detection curve P = S^k / (1 + S^k).
         range_noise_m: standard deviation of the range noise [m].
-        beam_divergence_mrad: full divergence angle of a beam [mrad]; each ray is jittered in it.
+        beam_divergence_mrad: full divergence angle of a beam [mrad]. A beam is cast as
+            ``beam_samples`` sub-rays over its footprint; it returns the closest hit, with the
+            energy scaled by the share of the footprint on that object (so a beam wider than a
+            far drone still sees it, weakly).
+        beam_samples: sub-rays per beam (1 = a single ray jittered within the divergence).
         false_return_rate: probability that a beam returns a spurious point (dust, electronics).
         prism_hz: rotation rates of the two prisms [Hz]; incommensurate rates keep the rosette
             non-repetitive across frames.
@@ -65,10 +70,11 @@ class SensorConfig:
     points_per_s: int = 240_000
     frame_rate_hz: float = 10.0
     max_range_m: float = 300.0
-    reference_range_m: float = 400.0
+    reference_range_m: float = 550.0
     detection_steepness: float = 3.0
     range_noise_m: float = 0.02
-    beam_divergence_mrad: float = 0.5
+    beam_divergence_mrad: float = 2.0
+    beam_samples: int = 4
     false_return_rate: float = 2.0e-4
     prism_hz: tuple[float, float] = (231.3, -167.9)
     position: tuple[float, float, float] = (0.0, 0.0, 1.5)
@@ -88,6 +94,7 @@ class SensorConfig:
         self.detection_steepness = _number(f"{w}.detection_steepness", self.detection_steepness, low=0.0, low_open=True)
         self.range_noise_m = _number(f"{w}.range_noise_m", self.range_noise_m, low=0.0)
         self.beam_divergence_mrad = _number(f"{w}.beam_divergence_mrad", self.beam_divergence_mrad, low=0.0)
+        self.beam_samples = _number(f"{w}.beam_samples", self.beam_samples, low=1, high=64, integer=True)
         self.false_return_rate = _number(f"{w}.false_return_rate", self.false_return_rate, low=0.0, high=1.0)
         hz = tuple(self.prism_hz) if isinstance(self.prism_hz, (list, tuple)) else ()
         if len(hz) != 2:
@@ -126,7 +133,8 @@ class ScenarioConfig:
         seed: seed of every random choice; the same seed gives the same output.
         distance_m: (near, far) range of the show from the sensor [m].
         formations: formations flown in order, with transitions between them.
-        faults: faults to inject, either a count per kind ({"fall": 1, ...}) or a list of kinds.
+        faults: faults to inject, either a count per kind ({"fall": 1, ...}) or a list of kinds;
+            ignored when there are no drones.
         replicate_to: paper's replication mode: the ``drones``-drone show is copied in space
             (1.85 m between neighbouring copies) until it has this many drones; None = off.
         clutter: ground relief, trees, buildings and poles.
@@ -167,6 +175,8 @@ class ScenarioConfig:
                 raise InputError(f"{w}.formations: unknown formation {name!r} (valid: {', '.join(FORMATIONS)})")
         self.formations = forms
         self.faults = self._fault_counts(self.faults)
+        if self.drones == 0:
+            self.faults = {}  # a show without drones has nothing to fail (the defaults ask for 4 faults)
         if sum(self.faults.values()) > self.drones:
             raise InputError(f"{w}.faults: {sum(self.faults.values())} faults but only {self.drones} drones")
         if self.replicate_to is not None:
@@ -200,6 +210,41 @@ class ScenarioConfig:
                 raise InputError(f"{where}: unknown fault kind {kind!r} (valid: {', '.join(FAULT_KINDS)})")
             counts[kind] = counts.get(kind, 0) + _number(f"{where}.{kind}", count, low=0, integer=True)
         return {k: v for k, v in counts.items() if v > 0}
+
+    @classmethod
+    def from_dict(cls, data: dict, *, source: str = "scenario") -> ScenarioConfig:
+        """A scenario from a dict such as scenario.toml's ``[scenario]`` table (unknown keys are errors)."""
+        if not isinstance(data, dict):
+            raise InputError(f"{source}: expected a table, got {type(data).__name__}")
+        fields = {f.name for f in dataclasses.fields(cls)}
+        kwargs = {}
+        for key, value in data.items():
+            if key not in fields:
+                raise InputError(f"{source}: unknown key {key!r} (valid: {', '.join(sorted(fields))})")
+            kwargs[key] = value
+        sensor = kwargs.get("sensor", {})
+        if isinstance(sensor, dict):
+            sfields = {f.name for f in dataclasses.fields(SensorConfig)}
+            for key in sensor:
+                if key not in sfields:
+                    raise InputError(f"{source}: unknown key sensor.{key!r} (valid: {', '.join(sorted(sfields))})")
+            kwargs["sensor"] = SensorConfig(**sensor)
+        return cls(**kwargs)
+
+    @classmethod
+    def load(cls, path) -> ScenarioConfig:
+        """The ``[scenario]`` table of a TOML file (e.g. a recording's scenario.toml)."""
+        import tomllib
+        from pathlib import Path
+
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"{path}: scenario file not found")
+        try:
+            data = tomllib.loads(path.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise InputError(f"{path}: not valid TOML ({exc})") from None
+        return cls.from_dict(data.get("scenario", data), source=str(path))
 
     @property
     def drone_count(self) -> int:

@@ -1,0 +1,133 @@
+"""`Classifier`: drone / bird / unknown for a batch of `ClusterSamples`, on the kernels' device."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from liswarm.errors import InputError
+
+__all__ = ["CLASSES", "Classifier"]
+
+CLASSES = ("drone", "bird")
+UNKNOWN = "unknown"
+
+
+def _torch_device(device, samples=None):
+    import torch
+
+    if device is not None:
+        name = str(device)
+        return torch.device("cuda:0" if name == "cuda" else name)
+    if samples is not None and isinstance(samples.points, torch.Tensor):
+        return samples.points.device
+    return torch.device("cpu")
+
+
+class Classifier:
+    """The PointNet classifier with its weights and meta.
+
+    Use `Classifier.load`; `predict` labels every cluster of a batch.
+    """
+
+    def __init__(self, model, meta: dict, *, device=None):
+        self.model = model.eval()
+        self.meta = meta
+        self.device = _torch_device(device)
+        self.model.to(self.device)
+        self.unknown_below_points = int(meta.get("unknown_below_points", 3))
+        self.alpha_features = bool(meta.get("alpha_features", False))
+        self.batch_size = 4096
+
+    @classmethod
+    def load(cls, weights=None, *, device=None, unknown_below_points: int | None = None) -> Classifier:
+        """Loads a weights file (None or "" = the weights shipped with liswarm).
+
+        Raises:
+            InputError: the file is missing, not a safetensors file, or not liswarm's PointNet.
+        """
+        from liswarm.recognition.model import PointNetClassifier
+        from liswarm.recognition.weights_io import SHIPPED, load_weights
+
+        path = SHIPPED if weights in (None, "") else weights
+        state, meta = load_weights(path)
+        try:
+            model = PointNetClassifier(
+                widths=tuple(int(w) for w in meta["widths"]),
+                descriptor_count=int(meta["descriptor_count"]),
+                hidden=int(meta["hidden"]),
+                class_count=len(meta["classes"]),
+            )
+            model.load_state_dict(state, strict=True)
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise InputError(f"{path}: weights do not fit liswarm's PointNet ({first[:160]})") from None
+        if tuple(meta["classes"]) != CLASSES:
+            raise InputError(f"{path}: classes {meta['classes']!r}, expected {list(CLASSES)}")
+        if unknown_below_points is not None:
+            meta = dict(meta, unknown_below_points=int(unknown_below_points))
+        return cls(model, meta, device=device)
+
+    def logits(self, samples, *, alpha=None):
+        """Raw logits [C, 2] (torch, on this classifier's device)."""
+        import torch
+
+        from liswarm.recognition.model import global_descriptors, prepare_points
+
+        dev = self.device
+        pts = samples.points
+        pts = torch.as_tensor(pts) if isinstance(pts, np.ndarray) else pts
+        pts = pts.to(dev, non_blocking=True)
+        tab = lambda a: torch.as_tensor(np.ascontiguousarray(a)).to(dev)  # noqa: E731
+        centroid, counts = tab(samples.centroid), tab(samples.counts)
+        total, rng_m, frames = tab(samples.point_total), tab(samples.range_m), tab(samples.frames)
+        speed = tab(np.linalg.norm(samples.velocity, axis=1).astype(np.float32))
+        if self.alpha_features and alpha is None:
+            alpha = self._alpha(samples)
+        out = []
+        with torch.inference_mode():
+            for a in range(0, len(samples), self.batch_size):
+                b = slice(a, a + self.batch_size)
+                x, mask, has = prepare_points(pts[b], centroid[b], counts[b])
+                d = global_descriptors(x, mask, has, total[b], rng_m[b], frames[b], speed[b])
+                if self.alpha_features:
+                    d = torch.cat([d, tab(alpha[b])], dim=1)
+                out.append(self.model(x, mask, d))
+        return torch.cat(out) if out else torch.zeros((0, len(CLASSES)), device=dev)
+
+    def _alpha(self, samples) -> np.ndarray:
+        from liswarm.recognition.features import sample_features
+
+        f = sample_features(samples, radius_m=float(self.meta.get("alpha_radius_m", 0.3)))
+        mean, std = np.asarray(self.meta["alpha_mean"], np.float32), np.asarray(self.meta["alpha_std"], np.float32)
+        return (f - mean) / std
+
+    def predict(self, samples) -> tuple[np.ndarray, np.ndarray]:
+        """Labels and scores of every cluster.
+
+        Args:
+            samples: a `ClusterSamples` batch (points torch on any device, or numpy).
+
+        Returns:
+            (labels: str array [C] of "drone" / "bird" / "unknown", scores: float32 [C], the
+            probability of the label; 0 for "unknown", which clusters with fewer than
+            ``unknown_below_points`` accumulated points get).
+        """
+        import torch
+
+        if len(samples) == 0:
+            return np.zeros(0, dtype="<U7"), np.zeros(0, np.float32)
+        prob = torch.softmax(self.logits(samples), dim=1)
+        score, idx = prob.max(dim=1)
+        score, idx = score.float().cpu().numpy(), idx.cpu().numpy()
+        labels = np.asarray(CLASSES, dtype="<U7")[idx]
+        few = np.asarray(samples.point_total) < self.unknown_below_points
+        labels[few] = UNKNOWN
+        score = np.where(few, 0.0, score).astype(np.float32)
+        return labels, score
+
+
+def check_model_name(name: str) -> str:
+    valid = ("pointnet", "knn", "svm", "random_forest")
+    if name not in valid:
+        raise InputError(f"classify.model: unknown model {name!r} (valid: {', '.join(valid)})")
+    return name

@@ -1,0 +1,166 @@
+"""`liswarm train` and `liswarm eval-classifier` (registered by liswarm/cli.py; heavy imports inside)."""
+
+from __future__ import annotations
+
+import json as _json
+import time
+from pathlib import Path
+
+import typer
+
+from liswarm.errors import InputError
+
+__all__ = ["eval_classifier", "train"]
+
+TRAIN_SEED = 0
+EVAL_SEED = 20261213  # never used for training
+
+
+def _dataset(seed, scenes, targets, label, segment="truth", downsample=None, motion_compensation=True):
+    from functools import partial
+
+    from liswarm.progress import progress
+    from liswarm.recognition.dataset import build_dataset
+
+    return build_dataset(
+        seed, scenes, targets_per_scene=targets, segment=segment, downsample=downsample,
+        motion_compensation=motion_compensation, progress=partial(progress, description=label),
+    )
+
+
+def train(
+    out: Path = typer.Option(..., "--out", help="Folder for pointnet.safetensors + pointnet.json."),
+    scenes: int = typer.Option(160, help="Simulated scenes (each ~1.5 s, a few targets)."),
+    targets: int = typer.Option(6, help="Targets per scene."),
+    epochs: int = typer.Option(30, help="Training epochs."),
+    seed: int = typer.Option(TRAIN_SEED, help="Seed of the training scenes and of the network."),
+    alpha_features: bool = typer.Option(False, help="Fuse the alpha-shape features into the network."),
+):
+    """Train the drone/bird PointNet on simulated scenes and write its weights."""
+    from liswarm.recognition.train import train_pointnet
+    from liswarm.recognition.weights_io import save_weights
+
+    if scenes < 1 or epochs < 1 or targets < 1:
+        raise InputError(f"train: scenes, targets and epochs must be >= 1, got {scenes}, {targets}, {epochs}")
+    t0 = time.perf_counter()
+    data = _dataset(seed, scenes, targets, "simulating training scenes")
+    sim_s = time.perf_counter() - t0
+    typer.echo(f"{len(data)} samples ({int((data.label == 0).sum())} drone, {int((data.label == 1).sum())} bird) in {sim_s:.0f} s")
+    result = train_pointnet(
+        data, epochs=epochs, seed=seed, alpha_features=alpha_features,
+        progress=lambda e, n, loss: typer.echo(f"epoch {e}/{n}: loss {loss:.4f}"),
+    )
+    meta = dict(result.meta, train_seed=seed, train_scenes=scenes, train_seconds=round(result.seconds, 1), simulate_seconds=round(sim_s, 1))
+    path = save_weights(Path(out) / "pointnet.safetensors", result.model.state_dict(), meta)
+    typer.echo(f"wrote {path} (trained in {result.seconds:.0f} s)")
+
+
+def _table(results: dict):
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="drone vs bird accuracy (fresh simulated scenes)")
+    table.add_column("model")
+    cols = [("frames", k) for k in ("1", "3", "5", "10")] + [("range", b) for b in ("<50", "50-100", "100-200", ">200")]
+    cols += [("speed", b) for b in ("static", "0-5", "5-10", "10-20")]
+    for g, b in cols:
+        table.add_column(f"{g[0]}:{b}", justify="right")
+    table.add_column("all", justify="right")
+    fmt = lambda v: "-" if v is None else f"{100 * v:.2f}"  # noqa: E731
+    for name, r in results.items():
+        if isinstance(r, dict) and "frames" in r:
+            table.add_row(name, *[fmt(r[g].get(b)) for g, b in cols], fmt(r["overall"]))
+    Console().print(table)
+
+
+def eval_classifier(
+    weights: Path = typer.Option(None, "--weights", help="Weights file (default: the shipped weights)."),
+    json: Path = typer.Option(..., "--json", help="Write the results here."),
+    scenes: int = typer.Option(60, help="Fresh simulated scenes."),
+    targets: int = typer.Option(6, help="Targets per scene."),
+    seed: int = typer.Option(EVAL_SEED, help="Seed of the evaluation scenes (must differ from training's)."),
+    train_scenes: int = typer.Option(60, help="Scenes (training seed) to fit the kNN/SVM/RF baselines on."),
+    segment: str = typer.Option("truth", help="Segment objects by 'truth' ids or by 'dbscan' (as the pipeline)."),
+    downsampling: bool = typer.Option(True, help="Also measure the cost of distance-aware downsampling."),
+    device: str = typer.Option("cpu", help="Device of the network: cpu or cuda:0."),
+):
+    """Evaluate the NN and the kNN/SVM/RF baselines by range, speed and frames accumulated."""
+    import numpy as np
+
+    from liswarm.recognition.baselines import BASELINES, fit_baselines, predict_baseline
+    from liswarm.recognition.classifier import CLASSES, Classifier
+    from liswarm.recognition.evaluate import band_report
+    from liswarm.recognition.features import sample_features
+
+    if segment not in ("truth", "dbscan"):
+        raise InputError(f"--segment: unknown value {segment!r} (valid: truth, dbscan)")
+    clf = Classifier.load(weights, device=device)
+    train_seed = clf.meta.get("train_seed", TRAIN_SEED)
+    if seed == train_seed:
+        raise InputError(f"--seed: {seed} is the training seed of these weights; evaluate on fresh scenes")
+    test = _dataset(seed, scenes, targets, "simulating test scenes", segment=segment)
+    known = test.samples.point_total >= clf.unknown_below_points
+    index = {c: i for i, c in enumerate(CLASSES)}
+    labels, _ = clf.predict(test.samples)
+    pred = np.array([index.get(s, -1) for s in labels])
+    results = {"nn": band_report(pred, test, known)}
+    # baselines: fitted on the training seed's scenes (never the test seed), same features
+    base = _dataset(train_seed, train_scenes, targets, "simulating baseline training scenes")
+    keep = base.samples.point_total >= clf.unknown_below_points
+    models = fit_baselines(sample_features(base.samples.subset(keep)), base.label[keep])
+    feats = sample_features(test.samples)
+    for name in BASELINES:
+        results[name] = band_report(predict_baseline(models[name], feats), test, known)
+    if downsampling:
+        results["downsampling"] = _downsampling_cost(clf, seed, scenes, targets, segment, results["nn"])
+    results["meta"] = {
+        "seed": seed, "train_seed": train_seed, "scenes": scenes, "samples": len(test), "segment": segment,
+        "unknown": int((~known).sum()), "unknown_below_points": clf.unknown_below_points,
+        "weights": str(weights or "shipped"),
+    }
+    _table(results)
+    if "downsampling" in results:
+        d = results["downsampling"]
+        # (no backslashes inside f-string expressions: Python 3.11 rejects them)
+        text = d.get("note") or "accuracy {:.4f} with vs {:.4f} without".format(d["with"], d["without"])
+        typer.echo(f"downsampling: {text}")
+    json = Path(json)
+    json.parent.mkdir(parents=True, exist_ok=True)
+    json.write_text(_json.dumps(results, indent=1))
+    typer.echo(f"wrote {json}")
+
+
+def _downsampling_cost(clf, seed, scenes, targets, segment, plain: dict) -> dict:
+    """NN accuracy on the same scenes with the distance-aware voxel downsampler applied."""
+    import numpy as np
+
+    from liswarm.recognition.classifier import CLASSES
+    from liswarm.recognition.evaluate import band_report
+
+    try:
+        from liswarm.config import DownsampleConfig
+        from liswarm.stages.downsample import VoxelDownsampler
+    except ImportError as exc:
+        return {"note": f"liswarm.stages.downsample not available ({exc})"}
+    down = VoxelDownsampler(DownsampleConfig(), device="cpu")
+
+    def downsample(frame):
+        import warp as wp
+        from scipy.spatial import cKDTree
+
+        from liswarm.frame import Frame
+
+        arr = lambda a, dt: wp.array(a, dtype=dt, device="cpu")  # noqa: E731
+        res = down.run(arr(frame.points, wp.vec3), arr(frame.reflectivity, wp.float32), arr(frame.offset_s, wp.float32), frame.point_count)
+        pts = res.points.numpy().reshape(-1, 3)
+        # a voxel keeps the truth id of its nearest input point (evaluation glue only)
+        _, near = cKDTree(frame.points).query(pts) if len(pts) else (None, np.zeros(0, np.int64))
+        return Frame(pts.astype(np.float32), res.reflectivity.numpy().astype(np.float32), res.offset_s.numpy().astype(np.float32),
+                     time_s=frame.time_s, index=frame.index, truth=frame.truth[near].astype(np.int32))
+
+    test = _dataset(seed, scenes, targets, "simulating downsampled test scenes", segment=segment, downsample=downsample)
+    known = test.samples.point_total >= clf.unknown_below_points
+    labels, _ = clf.predict(test.samples)
+    index = {c: i for i, c in enumerate(CLASSES)}
+    rep = band_report(np.array([index.get(s, -1) for s in labels]), test, known)
+    return {"with": rep["overall"], "without": plain["overall"], "cost_points": 100 * (plain["overall"] - rep["overall"]), "report": rep}

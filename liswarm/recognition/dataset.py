@@ -1,0 +1,199 @@
+"""Labelled cluster samples from simulated scenes (training and evaluation).
+
+Each scene holds a few drones and birds on straight lines (`liswarm.sim.simulate_targets`) at
+ranges 5-300 m, speeds 0-20 m/s, every drone size (0.25-0.6 m) and bird size (0.2-1.5 m). Every
+frame's points are segmented into objects by the simulator's truth ids (``segment="truth"``) or
+by `liswarm.dbscan` (``segment="dbscan"``, each cluster labelled by its majority truth id, as the
+pipeline would see it), then fed to the real `Accumulator` once per frame count (1, 3, 5, 10).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from liswarm.recognition.samples import ClusterSamples
+
+__all__ = ["Dataset", "FRAME_COUNTS", "build_dataset", "draw_targets"]
+
+FRAME_COUNTS = (1, 3, 5, 10)
+DRONE_SPAN_M = (0.25, 0.6)
+BIRD_SPAN_M = (0.2, 1.5)
+
+
+@dataclass
+class Dataset:
+    """Samples with their truth.
+
+    Attributes:
+        samples: `ClusterSamples` (host numpy points).
+        label: int64 [S], 0 drone, 1 bird.
+        speed: float32 [S], true speed [m/s].
+        span: float32 [S], true size [m].
+        scene: int32 [S], scene index (samples of one scene are correlated).
+        frames_wanted: int32 [S], frame count asked of the accumulator (1, 3, 5, 10); fewer
+            are used when the object was missed in a frame (``samples.frames``).
+    """
+
+    samples: ClusterSamples
+    label: np.ndarray
+    speed: np.ndarray
+    span: np.ndarray
+    scene: np.ndarray
+    frames_wanted: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.label)
+
+    def subset(self, index) -> Dataset:
+        return Dataset(
+            self.samples.subset(index), self.label[index], self.speed[index], self.span[index], self.scene[index],
+            self.frames_wanted[index],
+        )
+
+    @staticmethod
+    def concatenate(parts: list[Dataset]) -> Dataset:
+        cat = np.concatenate
+        return Dataset(
+            ClusterSamples.concatenate([p.samples for p in parts]), cat([p.label for p in parts]),
+            cat([p.speed for p in parts]), cat([p.span for p in parts]), cat([p.scene for p in parts]),
+            cat([p.frames_wanted for p in parts]),
+        )
+
+
+def _in_view(sensor, p: np.ndarray, half_angle: float) -> bool:
+    d = np.asarray(p) - np.asarray(sensor.position)
+    axis = sensor.rotation[:, 0]
+    return float(d @ axis) / max(np.linalg.norm(d), 1e-9) > np.cos(half_angle)
+
+
+def draw_targets(rng: np.random.Generator, sensor, count: int, *, seconds: float, ranges=(5.0, 300.0), speeds=(0.0, 20.0)):
+    """``count`` random `TargetSpec`s that stay in the field of view for ``seconds``.
+
+    Directions are spread over the field of view so targets rarely occlude each other; a
+    velocity that would leave the view is redrawn, falling back to one along the line of sight.
+    """
+    from liswarm.sim import TargetSpec
+
+    half = np.radians(sensor.fov_deg / 2) * 0.8
+    R = sensor.rotation
+    origin = np.asarray(sensor.position)
+    out = []
+    for i in range(count):
+        kind = "drone" if rng.random() < 0.5 else "bird"
+        span = rng.uniform(*(DRONE_SPAN_M if kind == "drone" else BIRD_SPAN_M))
+        r = float(np.exp(rng.uniform(np.log(ranges[0]), np.log(ranges[1])))) if rng.random() < 0.5 else rng.uniform(*ranges)
+        # directions on a ring around the boresight, one sector per target
+        ang = rng.uniform(0.15, 0.7) * half
+        phi = 2 * np.pi * (i + rng.uniform(0.2, 0.8)) / count
+        local = np.array([np.cos(ang), np.sin(ang) * np.cos(phi), np.sin(ang) * np.sin(phi)])
+        mid = origin + r * (R @ local)
+        speed = 0.0 if rng.random() < 0.15 else rng.uniform(*speeds)
+        los = (mid - origin) / np.linalg.norm(mid - origin)
+        v = los * speed * rng.choice([-1.0, 1.0])
+        for _ in range(20):
+            d = rng.normal(size=3)
+            d[2] *= 0.3  # mostly horizontal flight
+            cand = d / np.linalg.norm(d) * speed
+            if _in_view(sensor, mid - cand * seconds / 2, half) and _in_view(sensor, mid + cand * seconds / 2, half):
+                v = cand
+                break
+        start = mid - v * seconds / 2
+        if np.linalg.norm(start - origin) < 3.0:  # never start inside the sensor
+            v, start = -v, mid + v * seconds / 2
+        out.append(TargetSpec(kind=kind, span_m=float(span), position=tuple(start), velocity=tuple(v)))
+    return out
+
+
+def _frame_clusters(frame, segment: str, eps: float, object_ids: np.ndarray):
+    """(labels [N] 0..K-1 / -1, object id of each cluster [K]) of one frame."""
+    truth = frame.truth
+    if segment == "truth":
+        present = np.unique(truth[truth >= 0])
+        lut = np.full(int(truth.max(initial=-1)) + 2, -1, np.int64)
+        lut[present] = np.arange(len(present))
+        return lut[truth], present
+    from liswarm import dbscan
+
+    labels = np.asarray(dbscan(frame.points, eps, 1)).astype(np.int64)
+    k = int(labels.max(initial=-1)) + 1
+    owner = np.full(k, -1, np.int64)
+    for c in range(k):
+        t = truth[labels == c]
+        t = t[t >= 0]
+        if len(t):
+            owner[c] = np.bincount(t).argmax()
+    return labels, owner
+
+
+def build_dataset(
+    seed: int,
+    scenes: int,
+    *,
+    targets_per_scene: int = 6,
+    seconds: float = 1.5,
+    sample_points: int = 64,
+    segment: str = "truth",
+    eps: float = 0.5,
+    motion_compensation: bool = True,
+    frame_counts=FRAME_COUNTS,
+    ranges=(5.0, 300.0),
+    speeds=(0.0, 20.0),
+    downsample=None,
+    progress=None,
+) -> Dataset:
+    """Simulates ``scenes`` scenes and returns every object's samples at every frame count.
+
+    A sample with k frames is taken at every frame with at least k frames of history.
+
+    Args:
+        seed: seed of the scenes (training and evaluation use different seeds).
+        scenes: number of scenes.
+        downsample: optional callable Frame -> Frame (e.g. distance-aware voxel downsampling).
+        progress: optional wrapper of the scene loop, e.g. `liswarm.progress.progress`.
+    """
+    from liswarm.config import AccumulateConfig
+    from liswarm.sim import SensorConfig, simulate_targets
+    from liswarm.stages.accumulate import Accumulator
+
+    rng = np.random.default_rng(seed)
+    sensor = SensorConfig()
+    parts, labels, speeds_out, spans, scene_ids, wanted = [], [], [], [], [], []
+    for s in (range(scenes) if progress is None else progress(range(scenes), total=scenes)):
+        targets = draw_targets(rng, sensor, targets_per_scene, seconds=seconds, ranges=ranges, speeds=speeds)
+        sim = simulate_targets(targets, seconds=seconds, sensor=sensor, seed=int(rng.integers(2**31)), clutter=False)
+        kinds = np.array([1 if t.kind == "bird" else 0 for t in targets])
+        spd = np.array([np.linalg.norm(t.velocity) for t in targets], np.float32)
+        span = np.array([t.span_m for t in targets], np.float32)
+        accs = {
+            k: Accumulator(
+                AccumulateConfig(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation, sample_points=sample_points),
+                device="cpu",
+            )
+            for k in frame_counts
+        }
+        for f, frame in enumerate(sim.frames()):
+            if downsample is not None:
+                frame = downsample(frame)
+            lab, owner = _frame_clusters(frame, segment, eps, np.arange(len(targets)))
+            for k, acc in accs.items():
+                out = acc.update((frame.points, frame.reflectivity, lab), frame.time_s)
+                if f + 1 < k or len(out) == 0:
+                    continue
+                keep = (owner >= 0) & (owner < len(targets))
+                if not keep.any():
+                    continue
+                idx = np.flatnonzero(keep)
+                parts.append(out.subset(idx))
+                obj = owner[idx]
+                labels.append(kinds[obj])
+                speeds_out.append(spd[obj])
+                spans.append(span[obj])
+                scene_ids.append(np.full(len(idx), s, np.int32))
+                wanted.append(np.full(len(idx), k, np.int32))
+    if not parts:
+        raise RuntimeError("build_dataset: the simulated scenes gave no samples")
+    samples = ClusterSamples.concatenate(parts)
+    return Dataset(samples, np.concatenate(labels).astype(np.int64), np.concatenate(speeds_out),
+                   np.concatenate(spans), np.concatenate(scene_ids), np.concatenate(wanted))

@@ -1,0 +1,60 @@
+"""Accuracy, precision and recall of the classifiers by range, speed and frames accumulated.
+
+Clusters with fewer than ``unknown_below_points`` accumulated points are labelled "unknown" by
+design; they are counted (``unknown``) and left out of accuracy, for every model alike.
+Precision and recall take "drone" as the positive class.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["RANGE_BANDS", "SPEED_BANDS", "band_report", "score"]
+
+RANGE_BANDS = {"<50": (0.0, 50.0), "50-100": (50.0, 100.0), "100-200": (100.0, 200.0), ">200": (200.0, np.inf)}
+SPEED_BANDS = {"static": (0.0, 0.05), "0-5": (0.05, 5.0), "5-10": (5.0, 10.0), "10-20": (10.0, np.inf)}
+
+
+def score(pred: np.ndarray, truth: np.ndarray) -> dict:
+    """accuracy, precision, recall (drone = class 0 positive) and sample count."""
+    n = len(truth)
+    if n == 0:
+        return {"accuracy": None, "precision": None, "recall": None, "samples": 0}
+    tp = int(((pred == 0) & (truth == 0)).sum())
+    fp = int(((pred == 0) & (truth == 1)).sum())
+    fn = int(((pred != 0) & (truth == 0)).sum())
+    return {
+        "accuracy": float((pred == truth).mean()),
+        "precision": tp / (tp + fp) if tp + fp else None,
+        "recall": tp / (tp + fn) if tp + fn else None,
+        "samples": n,
+    }
+
+
+def band_report(pred: np.ndarray, data, known: np.ndarray) -> dict:
+    """Scores overall and per band; ``pred`` [S] class index, ``known`` [S] bool (not "unknown").
+
+    Returns ``{"overall": acc, "frames": {k: acc}, "range": {band: acc}, "speed": {band: acc},
+    "range_by_frames": {k: {band: acc}}, "detail": {group: {band: score dict + unknown}}}``.
+    """
+    truth = data.label
+    rng_m = data.samples.range_m
+    groups = {
+        "frames": {str(k): data.frames_wanted == k for k in np.unique(data.frames_wanted)},
+        "range": {b: (rng_m >= lo) & (rng_m < hi) for b, (lo, hi) in RANGE_BANDS.items()},
+        "speed": {b: (data.speed >= lo) & (data.speed < hi) for b, (lo, hi) in SPEED_BANDS.items()},
+    }
+    out = {"overall": score(pred[known], truth[known])["accuracy"], "detail": {}}
+    for group, bands in groups.items():
+        out[group] = {}
+        out["detail"][group] = {}
+        for band, sel in bands.items():
+            s = score(pred[sel & known], truth[sel & known])
+            s["unknown"] = int((sel & ~known).sum())
+            out[group][band] = s["accuracy"]
+            out["detail"][group][band] = s
+    out["range_by_frames"] = {
+        k: {b: score(pred[fsel & rsel & known], truth[fsel & rsel & known])["accuracy"] for b, rsel in groups["range"].items()}
+        for k, fsel in groups["frames"].items()
+    }
+    return out

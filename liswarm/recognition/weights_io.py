@@ -1,0 +1,79 @@
+"""Weights files: ``NAME.safetensors`` (tensors only: no code can run on load) + ``NAME.json`` (meta).
+
+A file that is not ours — a pickle, garbage bytes, other keys or shapes, a missing or foreign
+meta file — raises `InputError`; torch.load is never used.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from liswarm.errors import InputError
+
+__all__ = ["FORMAT", "SHIPPED", "load_weights", "meta_path", "save_weights"]
+
+FORMAT = "liswarm-pointnet"
+VERSION = 1
+SHIPPED = Path(__file__).parent / "weights" / "pointnet.safetensors"
+
+
+def meta_path(path: Path) -> Path:
+    return Path(path).with_suffix(".json")
+
+
+def save_weights(path, state_dict: dict, meta: dict) -> Path:
+    """Writes ``path`` (.safetensors) and its .json meta beside it; returns the weights path."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in state_dict.items()}
+    save_file(tensors, str(path), metadata={"format": FORMAT, "version": str(VERSION)})
+    meta = dict(meta, format=FORMAT, version=VERSION)
+    meta_path(path).write_text(json.dumps(meta, indent=1, sort_keys=True))
+    return path
+
+
+def load_weights(path) -> tuple[dict, dict]:
+    """(state_dict of CPU tensors, meta) of a weights file written by `save_weights`.
+
+    Raises:
+        InputError: missing file, not a safetensors file, not ours, or a bad meta file.
+    """
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / SHIPPED.name
+    if not path.is_file():
+        raise InputError(f"{path}: weights file not found")
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(8)
+        header_len = int.from_bytes(head, "little") if len(head) == 8 else -1
+        # a safetensors file starts with the length of its JSON header; pickles and zip files do not
+        if header_len <= 0 or header_len > min(path.stat().st_size - 8, 100_000_000):
+            raise InputError(f"{path}: not a safetensors weights file")
+        state = load_file(str(path))
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as fh:
+            file_meta = fh.metadata() or {}
+    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        raise InputError(f"{path}: not a safetensors weights file ({type(exc).__name__})") from None
+    if file_meta.get("format") != FORMAT:
+        raise InputError(f"{path}: not a liswarm weights file (format {file_meta.get('format')!r})")
+    mpath = meta_path(path)
+    if not mpath.is_file():
+        raise InputError(f"{mpath}: meta file of the weights not found")
+    try:
+        meta = json.loads(mpath.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise InputError(f"{mpath}: not valid JSON") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise InputError(f"{mpath}: not a liswarm weights meta file")
+    if meta.get("version") != VERSION:
+        raise InputError(f"{mpath}: weights version {meta.get('version')!r}, this liswarm reads {VERSION}")
+    return state, meta

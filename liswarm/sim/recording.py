@@ -1,0 +1,91 @@
+"""A simulation on disk: frames in a standard format plus the truth tables and the scenario.
+
+Layout of ``out_dir``::
+
+    frames/frame_000000.pcd ...   (fmt="pcd": x y z intensity t; other formats via liswarm.io)
+    point_labels.npz              per-point object id of every frame (key frame_000000, ...; -1 background)
+    truth.csv                     per object per frame: frame,time_s,object_id,kind,x,y,z,vx,vy,vz,in_fov,points
+    objects.csv                   object_id,kind,species,span_m,reflectivity
+    faults.csv                    time_s,object_id,kind,x,y,z,detail
+    plan.npz                      times_s [frames], positions [frames, drones, 3] float32, drone_ids, formations
+    scenario.toml                 the effective scenario and sensor config
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from liswarm.errors import InputError
+
+__all__ = ["write_recording"]
+
+_FORMATS = ("pcd", "las", "laz", "lvx2", "ros2")
+
+
+def _write_csv(path: Path, cols: dict, *, decimals: int = 4) -> Path:
+    names = list(cols)
+    data = []
+    for v in cols.values():
+        v = np.asarray(v)
+        if v.dtype.kind == "f":
+            v = np.round(v, decimals)
+        data.append(v.tolist())
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(names)
+        w.writerows(zip(*data))
+    return path
+
+
+def write_recording(sim, out_dir, *, fmt: str = "pcd", progress: bool = False) -> Path:
+    """Renders every frame of ``sim`` and writes the recording (see the module docstring).
+
+    Args:
+        sim: a Simulation.
+        out_dir: folder to write (created).
+        fmt: frame format: "pcd" (a folder of PCD files), "las", "laz", "lvx2" or "ros2".
+        progress: draw a progress bar on stderr.
+
+    Returns:
+        ``out_dir`` as a Path.
+    """
+    from liswarm.io import write_frames
+    from liswarm.progress import progress as bar
+
+    if fmt not in _FORMATS:
+        raise InputError(f"fmt: unknown recording format {fmt!r} (valid: {', '.join(_FORMATS)})")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    labels: dict[str, np.ndarray] = {}
+
+    def frames():
+        for frame in bar(sim.frames(), total=sim.frame_count, description="simulate", enabled=progress):
+            labels[f"frame_{frame.index:06d}"] = frame.truth
+            yield frame
+
+    target = out / "frames" if fmt in ("pcd", "ros2") else out
+    write_frames(frames(), target, fmt=fmt, frame_period_s=sim.frame_period_s)
+    np.savez_compressed(out / "point_labels.npz", **labels)
+    _write_csv(out / "truth.csv", sim.truth)
+    obj = sim.objects
+    _write_csv(out / "objects.csv", {k: obj[k] for k in ("object_id", "kind", "species", "span_m", "reflectivity")})
+    faults = sim.faults
+    _write_csv(out / "faults.csv", {
+        "time_s": [f.time_s for f in faults], "object_id": [f.object_id for f in faults],
+        "kind": [f.kind for f in faults], "x": [f.x for f in faults], "y": [f.y for f in faults],
+        "z": [f.z for f in faults], "detail": [f.detail for f in faults],
+    })
+    if sim.plan is not None:
+        times = np.arange(sim.frame_count) * sim.frame_period_s
+        np.savez_compressed(out / "plan.npz", times_s=times, drone_ids=sim.plan.drone_ids,
+                            positions=np.stack([sim.plan.positions(t) for t in times]).astype(np.float32),
+                            formations=np.array(sim.plan.formations))
+    from liswarm.config import write_config
+
+    scenario = dataclasses.asdict(sim.config) if sim.config is not None else {"sensor": dataclasses.asdict(sim.sensor)}
+    write_config({"scenario": scenario, "format": fmt}, out, "scenario.toml")
+    return out

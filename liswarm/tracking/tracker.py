@@ -1,0 +1,339 @@
+"""Multi-object tracker: batched Kalman filters, gated optimal assignment, track lifecycle.
+
+One `Tracker.update` reads predict → associate → update → birth → death. Every step works on
+arrays of all live tracks at once (no per-track Python on the hot path); only the rare gated
+components with several tracks and several detections reach a per-component solver call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from liswarm.config import TrackConfig
+from liswarm.errors import InputError
+from liswarm.tracking.assign import assign_components
+from liswarm.tracking.detections import LABELS, Detections
+from liswarm.tracking.models import get_cost, get_motion_model
+
+__all__ = ["STATES", "TABLE_COLUMNS", "Track", "TrackList", "Tracker"]
+
+STATES = ("tentative", "confirmed", "lost")
+TABLE_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points")
+_NEIGHBOURS = 4  # detections looked up per track before an exact fallback query
+
+
+@dataclass(slots=True)
+class Track:
+    """One live track as reported for a frame (the filter state predicted to the frame time).
+
+    Attributes:
+        track_id: unique id, never reused.
+        state: "tentative" (not yet confirmed_hits hits), "confirmed" (hit this frame) or
+            "lost" (confirmed, missed this frame, coasting on its prediction).
+        position: [m], shape (3,).
+        velocity: [m/s], shape (3,).
+        label: class smoothed over the track's history ("drone" | "bird" | "unknown").
+        score: share of the score-weighted votes that the label holds, in [0, 1].
+        points: points of this frame's detection (0 when missed).
+        hits: frames with a detection since birth.
+        misses: consecutive frames without a detection.
+        age: frames since birth (1 in the frame of birth).
+        measurement: this frame's detection position [m], shape (3,) (NaN when missed).
+    """
+
+    track_id: int
+    state: str
+    position: np.ndarray
+    velocity: np.ndarray
+    label: str
+    score: float
+    points: int
+    hits: int
+    misses: int
+    age: int
+    measurement: np.ndarray | None = None
+
+
+class TrackList(list):
+    """A list of `Track` that also carries the same frame as arrays (``.arrays``) for fast consumers."""
+
+    arrays: dict
+
+    def __init__(self, tracks=(), arrays: dict | None = None):
+        super().__init__(tracks)
+        self.arrays = arrays if arrays is not None else {}
+
+
+class Tracker:
+    """Tracks detections over frames.
+
+    Args:
+        config: tracker settings (`liswarm.config.TrackConfig`).
+        keep_history: record every frame's rows for `table()` (turn off for endless streams).
+    """
+
+    def __init__(self, config: TrackConfig | None = None, *, keep_history: bool = True):
+        self.config = config = config if config is not None else TrackConfig()
+        self.model = get_motion_model(config.motion_model)
+        self.cost = get_cost(config.cost)
+        for name in ("gate_m", "measurement_noise_m", "gate_sigma"):
+            if not getattr(config, name) > 0:
+                raise InputError(f"track.{name}: must be > 0, got {getattr(config, name)!r}")
+        if config.confirm_hits < 1 or config.max_missed_frames < 0 or config.tentative_max_missed < 0:
+            raise InputError("track: confirm_hits must be >= 1 and max_missed_frames, tentative_max_missed >= 0")
+        self.keep_history = keep_history
+        self.frame = -1
+        self._next_id = 0
+        k = self.model.order
+        self._ids = np.zeros(0, np.int64)
+        self._x = np.zeros((0, k, 3))  # per-axis state: position, velocity, … (rows) × xyz
+        self._P = np.zeros((0, k, k))  # covariance shared by the three axes
+        self._t = np.zeros(0)  # time of the filter state [s] (last measurement or birth)
+        self._hits = np.zeros(0, np.int64)
+        self._misses = np.zeros(0, np.int64)
+        self._age = np.zeros(0, np.int64)
+        self._confirmed = np.zeros(0, bool)
+        self._votes = np.zeros((0, len(LABELS)))
+        self._points = np.zeros(0, np.int64)
+        self._meas = np.zeros((0, 3))  # this frame's detection of each track (NaN: missed)
+        self._meas_t = np.zeros(0)
+        self._history: list[dict] = []
+        self.tracks: TrackList = TrackList()
+
+    # ------------------------------------------------------------------ public
+    def update(self, detections: Detections, time_s: float, *, frame: int | None = None) -> TrackList:
+        """Runs one frame and returns every live track, predicted to ``time_s``.
+
+        Args:
+            detections: this frame's detections; each row is filtered at its own ``time_s``.
+            time_s: frame reference time (frame start) [s]; reported states are predicted to it.
+            frame: frame index (default: one more than the last).
+        """
+        arrays = self.step(detections, time_s, frame=frame)
+        tracks = TrackList(
+            [
+                Track(i, s, p, v, lab, sc, pt, h, m, a, z)
+                for i, s, p, v, lab, sc, pt, h, m, a, z in zip(
+                    arrays["track_id"].tolist(), arrays["state"].tolist(), arrays["position"],
+                    arrays["velocity"], arrays["label"].tolist(), arrays["score"].tolist(),
+                    arrays["points"].tolist(), arrays["hits"].tolist(), arrays["misses"].tolist(),
+                    arrays["age"].tolist(), arrays["measurement"],
+                )
+            ],
+            arrays,
+        )
+        self.tracks = tracks
+        return tracks
+
+    def step(self, detections: Detections, time_s: float, *, frame: int | None = None) -> dict:
+        """`update` without building `Track` objects (the fast path for thousands of tracks).
+
+        Returns the frame as a dict of arrays, one row per live track: time_s, frame, track_id,
+        state, position [N, 3], velocity [N, 3], label, score, points, hits, misses, age,
+        measurement [N, 3] (NaN: missed), measurement_time. `FaultDetector.update` takes it as is.
+        """
+        if not isinstance(detections, Detections):
+            raise InputError(f"tracker.update: expected Detections, got {type(detections).__name__}")
+        self.frame = self.frame + 1 if frame is None else int(frame)
+        time_s = float(time_s)
+        det_t = detections.time_s
+        # associate: gated pairs, each predicted to its detection's own time
+        rows, cols, x_e, P_e, innov, cost = self._gate(detections)
+        track_idx, det_idx = np.zeros(0, np.int64), np.zeros(0, np.int64)
+        if len(rows):
+            track_idx, det_idx = assign_components(rows, cols, cost, len(self._ids), len(detections))
+            edge = self._edge_lookup(rows, cols, track_idx, det_idx)
+            self._correct(track_idx, x_e[edge], P_e[edge], innov[edge], det_t[det_idx])
+        # lifecycle of the existing tracks
+        hit = np.zeros(len(self._ids), bool)
+        hit[track_idx] = True
+        self._hits += hit
+        self._misses = np.where(hit, 0, self._misses + 1)
+        self._age += 1
+        self._points = np.zeros(len(self._ids), np.int64)
+        self._points[track_idx] = detections.points[det_idx]
+        self._meas = np.full((len(self._ids), 3), np.nan)
+        self._meas[track_idx] = detections.position[det_idx]
+        self._meas_t = np.full(len(self._ids), np.nan)
+        self._meas_t[track_idx] = det_t[det_idx]
+        np.add.at(self._votes, (track_idx, _label_codes(detections.label[det_idx])), _weights(detections.score[det_idx]))
+        self._confirmed |= self._hits >= self.config.confirm_hits
+        # death: tentative tracks give up fast, confirmed ones coast through gaps
+        limit = np.where(self._confirmed, self.config.max_missed_frames, self.config.tentative_max_missed)
+        self._keep(self._misses <= limit)
+        # birth from every unassigned detection
+        free = np.ones(len(detections), bool)
+        free[det_idx] = False
+        self._birth(detections, np.flatnonzero(free))
+        arrays = self._report(time_s)
+        if self.keep_history:
+            self._history.append(arrays)
+        return arrays
+
+    def table(self, *, states: tuple[str, ...] = ("confirmed", "lost"), backfill: bool = True) -> dict[str, np.ndarray]:
+        """All recorded frames as CSV columns (`TABLE_COLUMNS`): rows of tracks in ``states``.
+
+        With ``backfill`` a track that got confirmed also keeps the rows of its tentative frames
+        (an offline table knows what the live output could not yet: that the track was real).
+        """
+        for state in states:
+            if state not in STATES:
+                raise InputError(f"tracker.table: unknown state {state!r} (valid: {', '.join(STATES)})")
+        real = np.zeros(0, np.int64)
+        if backfill:
+            real = np.unique(np.concatenate([a["track_id"][a["state"] != "tentative"] for a in self._history]
+                                            or [np.zeros(0, np.int64)]))
+        out = {name: [] for name in TABLE_COLUMNS}
+        for arrays in self._history:
+            keep = np.isin(arrays["state"], states)
+            if backfill:
+                keep |= (arrays["state"] == "tentative") & np.isin(arrays["track_id"], real)
+            for name in TABLE_COLUMNS:
+                if name in ("x", "y", "z"):
+                    out[name].append(arrays["position"][keep, "xyz".index(name)])
+                elif name in ("vx", "vy", "vz"):
+                    out[name].append(arrays["velocity"][keep, "xyz".index(name[1])])
+                else:
+                    out[name].append(arrays[name][keep])
+        empty = {"label": np.zeros(0, "<U7"), "frame": np.zeros(0, np.int64), "track_id": np.zeros(0, np.int64),
+                 "points": np.zeros(0, np.int64)}
+        return {name: np.concatenate(parts) if parts else empty.get(name, np.zeros(0)) for name, parts in out.items()}
+
+    # ----------------------------------------------------------------- private
+    def _gate(self, detections: Detections):
+        """Gated (track, detection) pairs with predicted states, innovations and costs."""
+        k = self.model.order
+        count, det_count = len(self._ids), len(detections)
+        none = (np.zeros(0, np.int64),) * 2 + (np.zeros((0, k, 3)), np.zeros((0, k, k)), np.zeros((0, 3)), np.zeros(0))
+        if count == 0 or det_count == 0:
+            return none
+        cfg = self.config
+        det_t = detections.time_s
+        t_ref = float(np.median(det_t))
+        ref = self.model.propagate(self._x, t_ref - self._t)[:, 0]  # positions at the median measurement time
+        # a detection measured away from t_ref may sit up to |v| * |t - t_ref| further away
+        speed = np.linalg.norm(self._x[:, 1], axis=1).max() if k > 1 else 0.0
+        radius = cfg.gate_m + speed * float(np.abs(det_t - t_ref).max())
+        tree = cKDTree(detections.position)
+        neighbours = min(_NEIGHBOURS, det_count)
+        dist, idx = tree.query(ref, k=neighbours, distance_upper_bound=radius)
+        dist, idx = dist.reshape(count, neighbours), idx.reshape(count, neighbours)
+        ok = np.isfinite(dist)
+        rows = np.repeat(np.arange(count), neighbours)[ok.ravel()]
+        cols = idx.ravel()[ok.ravel()]
+        full = np.flatnonzero(ok[:, -1]) if neighbours < det_count else np.zeros(0, np.int64)
+        if len(full):  # more detections inside the radius than looked up: take them all
+            lists = tree.query_ball_point(ref[full], radius)
+            extra_rows = np.repeat(full, [len(item) for item in lists])
+            extra_cols = np.concatenate([np.asarray(item, np.int64) for item in lists])
+            keep = ~np.isin(rows, full)
+            rows, cols = np.concatenate([rows[keep], extra_rows]), np.concatenate([cols[keep], extra_cols])
+        # exact prediction of each pair to its detection's time, then the real gate
+        dt = np.maximum(det_t[cols] - self._t[rows], 0.0)
+        x_e, P_e = self.model.predict(self._x[rows], self._P[rows], dt, cfg.process_noise)
+        innov = detections.position[cols] - x_e[:, 0, :]
+        d2 = np.einsum("ed,ed->e", innov, innov)
+        s = P_e[:, 0, 0] + cfg.measurement_noise_m**2
+        gated = d2 <= cfg.gate_m**2
+        if cfg.cost == "mahalanobis":
+            gated &= d2 <= cfg.gate_sigma**2 * s
+        cost = self.cost(d2, s)
+        g = np.flatnonzero(gated)
+        return rows[g], cols[g], x_e[g], P_e[g], innov[g], cost[g]
+
+    @staticmethod
+    def _edge_lookup(rows, cols, track_idx, det_idx) -> np.ndarray:
+        """Index of each matched (track, detection) pair among the gated edges."""
+        key = rows * (cols.max() + 1) + cols
+        order = np.argsort(key)
+        return order[np.searchsorted(key[order], track_idx * (cols.max() + 1) + det_idx)]
+
+    def _correct(self, track_idx, x, P, innov, det_t) -> None:
+        """Kalman update of the matched tracks (measurement = position, isotropic noise)."""
+        s = P[:, 0, 0] + self.config.measurement_noise_m**2
+        gain = P[:, :, 0] / s[:, None]  # [M, k]
+        self._x[track_idx] = x + gain[:, :, None] * innov[:, None, :]
+        self._P[track_idx] = P - gain[:, :, None] * P[:, None, 0, :]
+        self._t[track_idx] = det_t
+
+    def _keep(self, keep: np.ndarray) -> None:
+        if keep.all():
+            return
+        for name in ("_ids", "_x", "_P", "_t", "_hits", "_misses", "_age", "_confirmed", "_votes", "_points",
+                     "_meas", "_meas_t"):
+            setattr(self, name, getattr(self, name)[keep])
+
+    def _birth(self, detections: Detections, free: np.ndarray) -> None:
+        count = len(free)
+        if count == 0:
+            return
+        cfg, k = self.config, self.model.order
+        x = np.zeros((count, k, 3))
+        x[:, 0] = detections.position[free]
+        P0 = np.zeros((count, k, k))
+        spread = [cfg.measurement_noise_m, cfg.birth_speed_mps, cfg.birth_speed_mps * 10.0][:k]
+        P0[:, np.arange(k), np.arange(k)] = np.square(spread)
+        votes = np.zeros((count, len(LABELS)))
+        votes[np.arange(count), _label_codes(detections.label[free])] = _weights(detections.score[free])
+        ids = np.arange(self._next_id, self._next_id + count)
+        self._next_id += count
+        ones = np.ones(count, np.int64)
+        self._ids = np.concatenate([self._ids, ids])
+        self._x = np.concatenate([self._x, x])
+        self._P = np.concatenate([self._P, P0])
+        self._t = np.concatenate([self._t, detections.time_s[free]])
+        self._hits = np.concatenate([self._hits, ones])
+        self._misses = np.concatenate([self._misses, 0 * ones])
+        self._age = np.concatenate([self._age, ones])
+        self._confirmed = np.concatenate([self._confirmed, ones >= self.config.confirm_hits])
+        self._votes = np.concatenate([self._votes, votes])
+        self._points = np.concatenate([self._points, detections.points[free]])
+        self._meas = np.concatenate([self._meas, detections.position[free]])
+        self._meas_t = np.concatenate([self._meas_t, detections.time_s[free]])
+
+    def _report(self, time_s: float) -> dict:
+        """The live tracks predicted to the frame time, as arrays."""
+        k = self.model.order
+        # a detection measured after the frame start is predicted back to it (the mean needs no
+        # covariance, so a negative step is fine here)
+        x = self.model.propagate(self._x, time_s - self._t)
+        state = np.where(self._confirmed, np.where(self._misses == 0, 1, 2), 0)
+        votes = self._votes
+        decided = votes[:, :2].sum(axis=1)
+        winner = np.where(decided > 0, np.argmax(votes[:, :2], axis=1), 2)
+        total = np.where(decided > 0, decided, votes.sum(axis=1))
+        share = np.divide(votes[np.arange(len(votes)), winner], total, out=np.zeros(len(votes)), where=total > 0)
+        count = len(self._ids)
+        return {
+            "time_s": np.full(count, time_s),
+            "frame": np.full(count, self.frame, np.int64),
+            "track_id": self._ids.copy(),
+            "state": np.asarray(STATES, dtype="<U9")[state],
+            "position": x[:, 0].copy(),
+            "velocity": x[:, 1].copy() if k > 1 else np.zeros((count, 3)),
+            "label": np.asarray(LABELS, dtype="<U7")[winner],
+            "score": share,
+            "points": self._points.copy(),
+            "hits": self._hits.copy(),
+            "misses": self._misses.copy(),
+            "age": self._age.copy(),
+            "measurement": self._meas.copy(),  # the raw detection of this frame (NaN: missed)
+            "measurement_time": self._meas_t.copy(),
+        }
+
+
+_SORTED_LABELS = np.asarray(sorted(LABELS))
+_SORTED_TO_CODE = np.array([LABELS.index(name) for name in sorted(LABELS)])
+
+
+def _label_codes(labels: np.ndarray) -> np.ndarray:
+    """Vote column of each class name (labels are validated by `Detections`)."""
+    return _SORTED_TO_CODE[np.searchsorted(_SORTED_LABELS, labels)]
+
+
+def _weights(score: np.ndarray) -> np.ndarray:
+    # a missing score (NaN) still counts as one plain vote
+    return np.where(np.isfinite(score), np.clip(score, 0.0, 1.0), 1.0)

@@ -1,0 +1,111 @@
+"""Range-adaptive accumulation: frames by range, motion compensation, the gather kernel."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from liswarm.config import AccumulateConfig
+from liswarm.errors import InputError
+from liswarm.recognition.samples import pad_point_sets
+from liswarm.stages.accumulate import Accumulator
+
+
+def _frame(rng, centres, counts, spread=0.1):
+    pts = np.concatenate([c + rng.normal(0, spread, (k, 3)) for c, k in zip(centres, counts)]).astype(np.float32)
+    labels = np.concatenate([np.full(k, i) for i, k in enumerate(counts)]).astype(np.int32)
+    refl = rng.uniform(0, 255, len(pts)).astype(np.float32)
+    return pts, refl, labels
+
+
+def test_frames_follow_the_range_bands(device, rng):
+    acc = Accumulator(AccumulateConfig(), device=device)  # edges 50/100/150 → 1/3/5/10 frames
+    centres = np.array([[30.0, 0, 5], [70.0, 5, 5], [120.0, -5, 8], [200.0, 10, 10]])
+    counts = [7, 5, 4, 2]
+    for f in range(12):
+        out = acc.update(_frame(rng, centres, counts), 0.1 * f)
+    assert out.frames.tolist() == [1, 3, 5, 10]
+    assert out.point_total.tolist() == [7, 15, 20, 20]
+    np.testing.assert_allclose(out.centroid, centres, atol=0.15)
+    assert acc.frames_for_range([10, 49.9, 50, 99, 100, 149, 150, 500]).tolist() == [1, 1, 3, 3, 5, 5, 10, 10]
+    forced = acc.update(_frame(rng, centres, counts), 1.2, frames=10)
+    assert forced.frames.tolist() == [10, 10, 10, 10]
+
+
+def test_history_is_shorter_at_the_start(device, rng):
+    acc = Accumulator(AccumulateConfig(), device=device)
+    c = np.array([[250.0, 0, 10]])
+    for f in range(3):
+        out = acc.update(_frame(rng, c, [3]), 0.1 * f)
+    assert out.frames.tolist() == [3] and out.point_total.tolist() == [9]
+
+
+def test_motion_compensation_removes_smear(device, rng):
+    speed = 15.0  # m/s along y: 1.35 m over 10 frames
+    spreads = {}
+    for mc in (False, True):
+        acc = Accumulator(AccumulateConfig(motion_compensation=mc), device=device)
+        local = np.random.default_rng(5)
+        for f in range(10):
+            c = np.array([[180.0, speed * 0.1 * f, 20.0]])
+            out = acc.update(_frame(local, c, [6], spread=0.05), 0.1 * f)
+        p = out.numpy_points()[0, : out.counts[0], :3]
+        spreads[mc] = p[:, 1].std()
+        if mc:
+            np.testing.assert_allclose(out.velocity[0], [0, speed, 0], atol=0.5)
+    assert out.frames[0] == 10
+    assert spreads[False] > 0.35  # a streak of uniformly spaced copies
+    assert spreads[True] < 0.1  # back to the object's own size
+    assert spreads[True] < spreads[False] / 4
+
+
+def test_gather_kernel_matches_host_reference(device, rng):
+    # one frame, no history: the kernel's sampling must equal pad_point_sets on the same sets
+    counts = [1, 5, 64, 65, 300]
+    centres = rng.uniform(-50, 50, (len(counts), 3)) + [100, 0, 0]
+    pts, refl, labels = _frame(rng, centres, counts)
+    refl[labels == 1] = np.nan  # a cluster without intensity
+    out = Accumulator(AccumulateConfig(sample_points=64), device=device).update((pts, refl, labels), 0.0)
+    sets = [np.c_[pts[labels == i], refl[labels == i]] for i in range(len(counts))]
+    ref = pad_point_sets(sets, 64)
+    got = out.numpy_points()
+    assert got.shape == (5, 64, 4)
+    np.testing.assert_allclose(got[..., :3], ref.points[..., :3], atol=1e-4)
+    np.testing.assert_array_equal(np.isnan(got[..., 3]), np.isnan(ref.points[..., 3]))
+    np.testing.assert_allclose(np.nan_to_num(got[..., 3]), np.nan_to_num(ref.points[..., 3]))
+    assert out.counts.tolist() == [1, 5, 64, 64, 64] and out.point_total.tolist() == counts
+
+
+def test_association_gate_and_noise(device, rng):
+    acc = Accumulator(AccumulateConfig(range_edges_m=(), frames=(3,), gate_m=1.0), device=device)
+    pts, refl, labels = _frame(rng, np.array([[60.0, 0, 5]]), [4])
+    acc.update((pts, refl, labels), 0.0)
+    # the next frame's cluster is 5 m away: outside the gate, so no history is used;
+    # noise points (label -1) are never gathered
+    pts2, refl2, labels2 = _frame(rng, np.array([[60.0, 5.0, 5]]), [4])
+    noise = rng.uniform(0, 1, (3, 3)).astype(np.float32)
+    out = acc.update((np.r_[pts2, noise], np.r_[refl2, [1, 2, 3]].astype(np.float32), np.r_[labels2, [-1, -1, -1]]), 0.1)
+    assert out.frames.tolist() == [1] and out.point_total.tolist() == [4]
+
+
+def test_bad_input(device):
+    with pytest.raises(InputError, match="accumulate.frames"):
+        Accumulator(AccumulateConfig(frames=(1, 3)), device=device)
+    acc = Accumulator(AccumulateConfig(), device=device)
+    with pytest.raises(InputError, match="labels"):
+        acc.update((np.zeros((3, 3), np.float32), np.zeros(3, np.float32), np.zeros(2, np.int32)), 0.0)
+    with pytest.raises(InputError, match="frames must be"):
+        acc.update((np.zeros((3, 3), np.float32), np.zeros(3, np.float32), np.zeros(3, np.int32)), 0.0, frames=11)
+    empty = acc.update((np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32)), 1.0)
+    assert len(empty) == 0
+
+
+def test_a_missed_frame_does_not_break_the_chain(device, rng):
+    # a far object returns nothing in frame 2: frames 0, 1, 3, 4 still accumulate
+    acc = Accumulator(AccumulateConfig(range_edges_m=(), frames=(5,)), device=device)
+    for f in range(5):
+        c = np.array([[220.0, 2.0 * 0.1 * f, 30.0]])
+        frame = _frame(rng, c, [3]) if f != 2 else (np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32))
+        out = acc.update(frame, 0.1 * f)
+    assert out.frames.tolist() == [4] and out.point_total.tolist() == [12]
+    np.testing.assert_allclose(out.velocity[0], [0, 2.0, 0], atol=0.6)

@@ -1,0 +1,77 @@
+"""PointNet training and inference; the shipped weights on freshly simulated scenes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from liswarm.recognition.classifier import Classifier
+from liswarm.recognition.dataset import Dataset
+from liswarm.recognition.samples import pad_point_sets
+from liswarm.recognition.train import train_pointnet
+
+
+def _synthetic(rng, count):
+    """Hand-made clusters: 'drones' are flat crosses (bright), 'birds' long thin wings (dark)."""
+    sets, labels = [], []
+    for i in range(count):
+        bird = i % 2
+        span = rng.uniform(0.3, 0.6)
+        k = int(rng.integers(8, 120))
+        if bird:
+            p = rng.uniform(-0.5, 0.5, (k, 3)) * (0.15 * span, span, 0.02)
+        else:
+            t = rng.uniform(-0.5, 0.5, k) * span
+            arm = rng.integers(0, 2, k)
+            p = np.c_[np.where(arm, t, 0), np.where(arm, 0, t), rng.normal(0, 0.02, k)]
+        refl = rng.normal(8 if bird else 40, 3, k)
+        sets.append(np.c_[p + rng.uniform(20, 120) * np.array([1.0, 0.1, 0.2]), refl])
+        labels.append(bird)
+    s = pad_point_sets(sets, 64)
+    n = len(labels)
+    return Dataset(s, np.array(labels), np.zeros(n, np.float32), np.zeros(n, np.float32), np.zeros(n, np.int32), np.ones(n, np.int32))
+
+
+def test_a_few_training_steps_lower_the_loss(rng):
+    data = _synthetic(rng, 256)
+    result = train_pointnet(data, epochs=8, batch_size=64, lr=3e-3, widths=(16, 32, 64), hidden=32)
+    assert len(result.losses) == 8
+    assert result.losses[-1] < 0.6 * result.losses[0]
+    clf = Classifier(result.model, result.meta)
+    labels, scores = clf.predict(_synthetic(np.random.default_rng(99), 64).samples)
+    truth = np.array(["drone", "bird"] * 32)
+    assert (labels == truth).mean() > 0.9
+    assert ((scores >= 0.5) & (scores <= 1)).all()
+
+
+def test_unknown_below_points_and_missing_reflectivity(rng):
+    data = _synthetic(rng, 64)
+    result = train_pointnet(data, epochs=1, batch_size=32, widths=(16, 32), hidden=16, unknown_below_points=5)
+    clf = Classifier(result.model, result.meta)
+    sets = [np.c_[rng.normal(0, 0.1, (k, 3)) + [50, 0, 5], np.full(k, np.nan)] for k in (1, 4, 5, 30)]
+    labels, scores = clf.predict(pad_point_sets(sets, 64))
+    assert labels[:2].tolist() == ["unknown", "unknown"] and scores[:2].tolist() == [0.0, 0.0]
+    assert set(labels[2:]) <= {"drone", "bird"} and np.isfinite(scores).all()
+    # torch input on the classifier's device gives the same answer as numpy input
+    s = pad_point_sets(sets, 64)
+    s.points = torch.as_tensor(s.points)
+    assert clf.predict(s)[0].tolist() == labels.tolist()
+    empty = clf.predict(pad_point_sets([], 64))
+    assert len(empty[0]) == 0
+
+
+def test_shipped_weights_on_fresh_simulated_scenes():
+    from liswarm.recognition.classifier import CLASSES
+    from liswarm.recognition.dataset import build_dataset
+
+    clf = Classifier.load()
+    assert clf.meta.get("train_seed") != 4242
+    data = build_dataset(4242, 4, targets_per_scene=6, frame_counts=(10,))
+    known = data.samples.point_total >= clf.unknown_below_points
+    labels, _ = clf.predict(data.samples)
+    truth = np.asarray(CLASSES)[data.label]
+    near = data.samples.range_m < 200
+    assert known.sum() >= 40
+    accuracy = (labels == truth)[known & near].mean()
+    assert accuracy >= 0.99, f"10-frame accuracy {accuracy:.4f} on {int((known & near).sum())} samples"

@@ -1,0 +1,114 @@
+"""Weights files: round trip, and files that are not ours raise InputError without running code."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from liswarm.errors import InputError
+from liswarm.recognition.classifier import Classifier
+from liswarm.recognition.model import DESCRIPTOR_NAMES, PointNetClassifier
+from liswarm.recognition.samples import pad_point_sets
+from liswarm.recognition.weights_io import SHIPPED, save_weights
+
+META = {"classes": ["drone", "bird"], "widths": [16, 32], "hidden": 16, "descriptor_count": len(DESCRIPTOR_NAMES)}
+
+
+def _small(tmp_path, seed=0):
+    torch.manual_seed(seed)
+    model = PointNetClassifier(widths=(16, 32), hidden=16).eval()
+    return save_weights(tmp_path / "w.safetensors", model.state_dict(), META), model
+
+
+def _samples(rng, count=6):
+    sets = [np.c_[rng.normal(0, 0.2, (k, 3)) + [80, 0, 10], rng.uniform(0, 255, k)] for k in rng.integers(1, 90, count)]
+    return pad_point_sets(sets, 64)
+
+
+def test_round_trip_gives_the_same_logits(tmp_path, rng):
+    path, model = _small(tmp_path)
+    clf = Classifier.load(path)
+    s = _samples(rng)
+    want = clf.logits(s)
+    again = Classifier.load(path).logits(s)
+    torch.testing.assert_close(want, again)
+    for name, t in model.state_dict().items():
+        torch.testing.assert_close(clf.model.state_dict()[name], t)
+
+
+class _Boom:
+    """A pickle payload that would create a file if it were ever unpickled."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))
+
+
+def test_pickle_is_refused_and_never_run(tmp_path):
+    marker = tmp_path / "pwned"
+    path = tmp_path / "evil.safetensors"
+    path.write_bytes(pickle.dumps({"w": _Boom(marker)}))
+    (tmp_path / "evil.json").write_text(json.dumps(dict(META, format="liswarm-pointnet", version=1)))
+    with pytest.raises(InputError, match="not a safetensors"):
+        Classifier.load(path)
+    assert not marker.exists()
+    # a torch.save zip archive (pickle inside) as well
+    torch.save({"w": torch.zeros(3)}, path)
+    with pytest.raises(InputError, match="not a safetensors"):
+        Classifier.load(path)
+
+
+def test_garbage_and_missing_files(tmp_path):
+    path = tmp_path / "g.safetensors"
+    path.write_bytes(np.random.default_rng(0).bytes(4096))
+    with pytest.raises(InputError, match="g.safetensors"):
+        Classifier.load(path)
+    path.write_bytes(b"")
+    with pytest.raises(InputError):
+        Classifier.load(path)
+    with pytest.raises(InputError, match="not found"):
+        Classifier.load(tmp_path / "none.safetensors")
+
+
+def test_foreign_safetensors_files(tmp_path):
+    path, model = _small(tmp_path)
+    # someone else's tensors: no liswarm format tag
+    other = tmp_path / "other.safetensors"
+    save_file({"w": torch.zeros(2)}, str(other))
+    with pytest.raises(InputError, match="not a liswarm weights file"):
+        Classifier.load(other)
+    # our tag, wrong keys
+    state = {k: v for k, v in model.state_dict().items() if not k.startswith("head.0")}
+    bad = save_weights(tmp_path / "keys.safetensors", state, META)
+    with pytest.raises(InputError, match="do not fit"):
+        Classifier.load(bad)
+    # our tag, wrong shapes
+    state = dict(model.state_dict())
+    state["shared.0.weight"] = torch.zeros(16, 5, 1)
+    bad = save_weights(tmp_path / "shape.safetensors", state, META)
+    with pytest.raises(InputError, match="do not fit"):
+        Classifier.load(bad)
+    # meta missing or broken
+    (tmp_path / "w.json").unlink()
+    with pytest.raises(InputError, match="meta file"):
+        Classifier.load(path)
+    (tmp_path / "w.json").write_text("{not json")
+    with pytest.raises(InputError, match="not valid JSON"):
+        Classifier.load(path)
+    (tmp_path / "w.json").write_text(json.dumps(dict(META, format="liswarm-pointnet", version=1, classes=["cat", "dog"])))
+    with pytest.raises(InputError, match="classes"):
+        Classifier.load(path)
+
+
+def test_shipped_weights_load_and_are_small():
+    assert SHIPPED.is_file() and SHIPPED.with_suffix(".json").is_file()
+    assert SHIPPED.stat().st_size < 4_000_000
+    clf = Classifier.load()
+    assert clf.meta["classes"] == ["drone", "bird"]

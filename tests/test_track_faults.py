@@ -1,0 +1,147 @@
+"""Fault events: each kind found on a synthetic show that has it, none on one that does not."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from liswarm.config import FaultConfig, TrackConfig
+from liswarm.errors import InputError
+from liswarm.tracking import Detections, FaultDetector, Tracker
+from liswarm.tracking.synthetic import InjectedFault, make_show
+
+# 40 drones: 2 s hold, then a ~6 s smoothstep transition (drones up to 3 m/s at t = 5 s, the
+# accelerations of a real formation change), 10 % missed detections, 0.15 m noise
+SHOW = dict(seconds=12.0, hold_s=2.0, miss_rate=0.1, noise_m=0.15, seed=1)
+FAST = 38  # one of the fastest drones of the transition
+
+
+def _events(show, *, plan=True, config=None):
+    tracker = Tracker(TrackConfig(measurement_noise_m=0.15))
+    detector = FaultDetector(config or FaultConfig(), plan=show.plan if plan else None)
+    events = []
+    for t, det in zip(show.times, show.detections):
+        events += detector.update(tracker.update(det, t), t)
+    return events
+
+
+def _near(show, fault, events, kinds, radius=4.0):
+    """Events of ``kinds`` raised after the fault, near the drone's true position at that time."""
+    out = []
+    for e in events:
+        if e.kind in kinds and e.time_s >= fault.time_s - 0.2:
+            truth = show.truth[int(round(e.time_s * 10))]
+            dist = np.linalg.norm(truth["position"] - [e.x, e.y, e.z], axis=1)
+            if truth["id"][np.argmin(dist)] in (fault.drone, 40) and dist.min() < radius:
+                out.append(e)
+    return out
+
+
+@pytest.fixture(scope="module")
+def clean_show():
+    return make_show(40, **SHOW)
+
+
+@pytest.mark.parametrize("plan", [True, False])
+def test_no_fault_on_a_fault_free_show_with_a_formation_change(clean_show, plan):
+    assert _events(clean_show, plan=plan) == []
+
+
+@pytest.mark.parametrize(
+    "fault, kinds, latency",
+    [
+        (InjectedFault(5.0, FAST, "fall"), {"fall"}, 0.6),
+        (InjectedFault(4.0, FAST, "freeze"), {"freeze"}, 0.7),
+        (InjectedFault(5.0, 7, "drift", rate=1.5, direction=(0.0, 1.0, 0.0)), {"drift"}, 1.0),
+        (InjectedFault(5.0, 12, "propeller"), {"split"}, 0.6),
+        (InjectedFault(5.0, 20, "vanish"), {"vanish"}, 1.0),
+    ],
+    ids=["fall", "freeze", "drift", "propeller", "vanish"],
+)
+def test_each_fault_is_reported_once_and_soon_with_a_plan(fault, kinds, latency):
+    show = make_show(40, faults=[fault], **SHOW)
+    events = _events(show)
+    found = _near(show, fault, events, kinds)
+    assert len(found) == 1, events
+    assert found[0].time_s - fault.time_s <= latency
+    assert found[0].detail
+    # nothing else that is not about this drone (or its falling part)
+    others = [e for e in events if e not in _near(show, fault, events, {"fall", "drift", "freeze", "vanish", "split"},
+                                                   radius=12.0)]
+    assert others == []
+
+
+@pytest.mark.parametrize(
+    "fault, kinds",
+    [(InjectedFault(5.0, FAST, "fall"), {"fall"}), (InjectedFault(5.0, 12, "propeller"), {"split"}),
+     (InjectedFault(5.0, 20, "vanish"), {"vanish"})],
+    ids=["fall", "propeller", "vanish"],
+)
+def test_fall_split_vanish_without_a_plan(fault, kinds):
+    show = make_show(40, faults=[fault], **SHOW)
+    found = _near(show, fault, _events(show, plan=False), kinds)
+    assert len(found) == 1 and found[0].time_s - fault.time_s <= 1.0
+
+
+def test_drift_without_plan_in_a_holding_formation():
+    # a formation holding (and swaying as one) while one drone leaves it at 1.5 m/s
+    fault = InjectedFault(3.0, 10, "drift", rate=1.5, direction=(1.0, 0.0, 0.0))
+    kw = {**SHOW, "hold_s": 60.0, "formations": ("wall",)}
+    assert _events(make_show(40, **kw), plan=False) == []
+    show = make_show(40, faults=[fault], **kw)
+    found = _near(show, fault, _events(show, plan=False), {"drift"}, radius=6.0)
+    assert len(found) == 1 and found[0].time_s - fault.time_s <= 3.5
+
+
+def _lone(speeds, rng, dt=0.1):
+    """A single drone flying along x with the given speed per frame."""
+    x = np.cumsum(np.r_[0.0, np.asarray(speeds[:-1]) * dt])
+    tracker, detector, events = Tracker(TrackConfig(measurement_noise_m=0.05)), FaultDetector(), []
+    for k, xk in enumerate(x):
+        t = k * dt
+        det = Detections.from_arrays([[xk, 100.0, 40.0]] + rng.normal(0, 0.05, (1, 3)), time_s=t)
+        events += detector.update(tracker.update(det, t), t)
+    return events
+
+
+def test_lone_drone_freeze_means_stopped_after_moving(rng):
+    events = _lone([3.0] * 40 + [0.0] * 50, rng)
+    assert [e.kind for e in events] == ["freeze"]
+    # stopped at 4 s; freeze_s = 3 s after its 1-s speed falls below freeze_stop_mps
+    assert 4.0 + 3.0 <= events[0].time_s <= 4.0 + 3.0 + 1.2
+    assert _lone([0.0] * 90, rng) == []  # hovering from the start is not a freeze
+
+
+def test_fall_by_speed_is_one_event_per_track(rng):
+    # a steady descent faster than fall_speed_mps from the start (no sudden onset), for many frames
+    tracker, detector, events = Tracker(TrackConfig(measurement_noise_m=0.05)), FaultDetector(), []
+    for k in range(60):
+        t = k * 0.1
+        z = 60.0 - t * 6.0
+        events += detector.update(tracker.update(Detections.from_arrays([[0, 80.0, z]], time_s=t), t), t)
+    assert [e.kind for e in events] == ["fall"] and "6." in events[0].detail[:20]
+
+
+def test_birds_raise_no_faults(rng):
+    tracker, detector, events = Tracker(TrackConfig(measurement_noise_m=0.05)), FaultDetector(), []
+    for k in range(60):
+        t = k * 0.1
+        z = 60.0 - max(0.0, t - 2.0) ** 2 * 5.0  # a diving bird
+        det = Detections.from_arrays([[0, 80.0, z]], time_s=t, label="bird", score=0.9)
+        events += detector.update(tracker.update(det, t), t)
+    assert events == []
+
+
+def test_table_and_plain_track_lists(clean_show):
+    show = make_show(40, faults=[InjectedFault(5.0, FAST, "fall")], **SHOW)
+    tracker, detector = Tracker(TrackConfig(measurement_noise_m=0.15)), FaultDetector(plan=show.plan)
+    for t, det in zip(show.times, show.detections):
+        detector.update(list(tracker.update(det, t)), t)  # plain list: read through the Track objects
+    table = detector.table()
+    assert list(table) == ["time_s", "track_id", "kind", "x", "y", "z", "detail"]
+    assert table["kind"].tolist() == ["fall"]
+
+
+def test_bad_plan_raises_input_error():
+    with pytest.raises(InputError, match="plan"):
+        FaultDetector(plan=object())
