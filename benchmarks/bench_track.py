@@ -2,7 +2,7 @@
 
 The swarm is a 3-D grid (1.8 m spacing) that turns, travels and breathes (0.15 m noise, 5 %
 missed detections). Per size: median time of `Tracker.step` (arrays only) and `Tracker.update`
-(also builds the `Track` objects), `FaultDetector.update` (no plan), the association part alone, and the baseline: scipy's
+(also builds the `Track` objects), the CPU time of `step`, `FaultDetector.update` (no plan), the association part alone, and the baseline: scipy's
 linear_sum_assignment on the dense track × detection distance matrix (gate applied after), at
 sizes where that matrix fits (``--dense-max``).
 
@@ -52,16 +52,18 @@ def bench_size(count: int, *, frames: int, dense_max: int, rng, warmup: int = 20
     data = _frames(count, warmup + frames, rng)
     tracker = Tracker(TrackConfig(measurement_noise_m=0.15), keep_history=False)
     detector = FaultDetector()
-    step_ms, update_ms, fault_ms = [], [], []
+    step_ms, step_cpu_ms, update_ms, fault_ms = [], [], [], []
     for k, (t, det) in enumerate(data):
         use_update = k % 2 == 1
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = tracker.update(det, t) if use_update else tracker.step(det, t)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         detector.update(out, t)
         t2 = time.perf_counter()
         if k >= warmup:  # after the filters settled (a new track's gate is wide)
             (update_ms if use_update else step_ms).append((t1 - t0) * 1e3)
+            if not use_update:  # CPU time: what a busy shared host does not inflate
+                step_cpu_ms.append((c1 - c0) * 1e3)
             fault_ms.append((t2 - t1) * 1e3)
     # association alone, ours vs. the dense global baseline, on the same frame
     t, det = data[-1]
@@ -74,6 +76,7 @@ def bench_size(count: int, *, frames: int, dense_max: int, rng, warmup: int = 20
     result = {
         "drones": count, "tracks": int(len(tracker._ids)), "detections": len(det),
         "step_ms": float(np.median(step_ms)), "step_p95_ms": float(np.percentile(step_ms, 95)),
+        "step_cpu_ms": float(np.median(step_cpu_ms)),
         "update_ms": float(np.median(update_ms)), "faults_ms": float(np.median(fault_ms)), "gate_ms": gate_ms, "assign_ms": assign_ms,
         "matched": int(len(mr)), "dense_ms": None, "dense_matched": None, "same_matching": None,
     }
@@ -101,12 +104,12 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     rows = [bench_size(n, frames=args.frames, dense_max=args.dense_max, rng=rng) for n in args.sizes]
-    head = f"{'drones':>7} {'tracks':>7} {'step ms':>8} {'p95':>7} {'update ms':>9} {'faults':>6} {'gate':>6} {'assign':>7} {'dense LSA ms':>12} {'same':>5}"
+    head = f"{'drones':>7} {'tracks':>7} {'step ms':>8} {'p95':>7} {'cpu ms':>7} {'update ms':>9} {'faults':>6} {'gate':>6} {'assign':>7} {'dense LSA ms':>12} {'same':>5}"
     print(head)
     for r in rows:
         dense = f"{r['dense_ms']:12.1f}" if r["dense_ms"] is not None else f"{'-':>12}"
         same = "-" if r["same_matching"] is None else ("yes" if r["same_matching"] else "no")
-        print(f"{r['drones']:7d} {r['tracks']:7d} {r['step_ms']:8.1f} {r['step_p95_ms']:7.1f} {r['update_ms']:9.1f} {r['faults_ms']:6.1f} "
+        print(f"{r['drones']:7d} {r['tracks']:7d} {r['step_ms']:8.1f} {r['step_p95_ms']:7.1f} {r['step_cpu_ms']:7.1f} {r['update_ms']:9.1f} {r['faults_ms']:6.1f} "
               f"{r['gate_ms']:6.1f} {r['assign_ms']:7.1f} {dense} {same:>5}")
     if args.json:
         with open(args.json, "w") as fh:

@@ -31,12 +31,18 @@ def compute_voxel_keys(
     edges: wp.array(dtype=float),  # [B-1] band edges [m], ascending
     sizes: wp.array(dtype=float),  # [B] voxel edge per band [m]
     edge_count: int,
+    count: wp.array(dtype=wp.int32),  # [1] points (rows past it get a key that sorts last)
     # outputs
     keys_out: wp.array(dtype=wp.int64),  # [2n] (radix sort scratch) packed voxel keys
     index_out: wp.array(dtype=wp.int32),  # [2n] point index carried through the sort
     passed_out: wp.array(dtype=wp.int32),  # [1] points whose voxel did not fit the key
 ):
     i = wp.tid()
+    index_out[i] = i
+    if i >= count[0]:
+        # above every real key (whose top bits hold band <= 7 below bit 63): sorts after them
+        keys_out[i] = wp.int64(9223372036854775807)
+        return
     p = points[i]
     b = _range_band(wp.dot(p, p), edges, edge_count)
     v = sizes[b]
@@ -54,18 +60,20 @@ def compute_voxel_keys(
         iz = wp.int64(int(fz) + _OFFSET)
         key = (wp.int64(b) << wp.int64(60)) | (ix << wp.int64(40)) | (iy << wp.int64(20)) | iz
     keys_out[i] = key
-    index_out[i] = i
 
 
 @wp.kernel
 def mark_voxel_starts(
     keys: wp.array(dtype=wp.int64),  # [n] sorted keys
+    count: wp.array(dtype=wp.int32),  # [1] points
     # outputs
     start_out: wp.array(dtype=wp.int32),  # [n] 1 where a voxel's run begins
 ):
     t = wp.tid()
     s = 0
-    if t == 0:
+    if t >= count[0]:
+        s = 0
+    elif t == 0:
         s = 1
     elif keys[t] != keys[t - 1]:
         s = 1
@@ -81,7 +89,7 @@ def reduce_voxels(
     points: wp.array(dtype=wp.vec3),
     reflectivity: wp.array(dtype=float),  # NaN = none
     offset_s: wp.array(dtype=float),
-    n: int,
+    count: wp.array(dtype=wp.int32),  # [1] points
     # outputs
     centroid_out: wp.array(dtype=wp.vec3),  # [V] mean position [m]
     reflectivity_out: wp.array(dtype=float),  # [V] mean finite reflectivity, NaN if none
@@ -92,6 +100,11 @@ def reduce_voxels(
     # one thread per run (its first sorted point) sums the run in input order: no atomics,
     # the same result on every device and every run
     t = wp.tid()
+    n = count[0]
+    if t >= n:
+        if t == 0:
+            voxel_count_out[0] = 0  # an empty frame
+        return
     if t == n - 1:
         voxel_count_out[0] = voxel_id[t]
     if start[t] == 0:

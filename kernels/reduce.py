@@ -1,7 +1,9 @@
 """Warp kernels of the per-cluster reductions (wrapper: liswarm/stages/reduce.py).
 
 Two passes over the points with atomics: sums, extrema and counts first, then the covariance
-summed about the float64 centroid (centred, so far-away clusters keep their precision).
+summed about the float64 centroid (centred, so far-away clusters keep their precision). The point
+and cluster counts are read from device arrays, so launches may span the capacities (one CUDA
+graph for every frame), and the finished rows are packed into one float64 table for one host copy.
 """
 
 import warp as wp
@@ -10,9 +12,14 @@ wp.set_module_options({"enable_backward": False})
 
 _BIG = 3.0e38
 
+# columns of a packed cluster row: count, centroid 3, bbox_min 3, bbox_max 3, reflectivity mean,
+# max, covariance 9 (row-major), range, first, last, mean time
+ROW_WIDTH = 25
+
 
 @wp.kernel
 def init_cluster_accumulators(
+    cluster_count: wp.array(dtype=wp.int32),  # [1] clusters (threads beyond it return)
     # outputs
     count_out: wp.array(dtype=wp.int32),  # [C]
     sum_out: wp.array2d(dtype=wp.float64),  # [C, 3] position sums [m]
@@ -27,6 +34,8 @@ def init_cluster_accumulators(
     cov_out: wp.array2d(dtype=wp.float64),  # [C, 6] centred outer-product sums xx xy xz yy yz zz
 ):
     c = wp.tid()
+    if c >= cluster_count[0]:
+        return
     count_out[c] = 0
     refl_count_out[c] = 0
     refl_sum_out[c] = wp.float64(0.0)
@@ -48,6 +57,7 @@ def accumulate_cluster_sums(
     reflectivity: wp.array(dtype=float),  # [n], NaN = none
     offset_s: wp.array(dtype=float),  # [n] [s]
     labels: wp.array(dtype=wp.int32),  # [n], -1 = noise
+    point_count: wp.array(dtype=wp.int32),  # [1] points (threads beyond it return)
     # outputs
     count_out: wp.array(dtype=wp.int32),
     sum_out: wp.array2d(dtype=wp.float64),
@@ -61,9 +71,11 @@ def accumulate_cluster_sums(
     time_sum_out: wp.array(dtype=wp.float64),
 ):
     i = wp.tid()
-    c = labels[i]
-    if c < 0:
+    if i >= point_count[0]:
         return
+    c = labels[i]
+    if c < 0 or c >= count_out.shape[0]:
+        return  # noise, or a cluster past the capacity (the wrapper sees the count and grows)
     p = points[i]
     wp.atomic_add(count_out, c, 1)
     for k in range(3):
@@ -85,14 +97,17 @@ def accumulate_cluster_sums(
 def accumulate_cluster_covariance(
     points: wp.array(dtype=wp.vec3),
     labels: wp.array(dtype=wp.int32),
+    point_count: wp.array(dtype=wp.int32),  # [1] points (threads beyond it return)
     count: wp.array(dtype=wp.int32),  # [C]
     sums: wp.array2d(dtype=wp.float64),  # [C, 3]
     # outputs
     cov_out: wp.array2d(dtype=wp.float64),  # [C, 6]
 ):
     i = wp.tid()
+    if i >= point_count[0]:
+        return
     c = labels[i]
-    if c < 0:
+    if c < 0 or c >= count.shape[0]:
         return
     p = points[i]
     inv = wp.float64(1.0) / wp.float64(count[c])
@@ -109,7 +124,12 @@ def accumulate_cluster_covariance(
 
 @wp.kernel
 def finish_cluster_table(
+    cluster_count: wp.array(dtype=wp.int32),  # [1] clusters (threads beyond it or the capacity return)
     count: wp.array(dtype=wp.int32),
+    bbox_min: wp.array2d(dtype=float),
+    bbox_max: wp.array2d(dtype=float),
+    time_first: wp.array(dtype=float),
+    time_last: wp.array(dtype=float),
     sums: wp.array2d(dtype=wp.float64),
     refl_count: wp.array(dtype=wp.int32),
     refl_sum: wp.array(dtype=wp.float64),
@@ -122,8 +142,11 @@ def finish_cluster_table(
     refl_max_out: wp.array(dtype=float),  # [C], set to NaN without reflectivity
     time_mean_out: wp.array(dtype=float),  # [C] [s]
     covariance_out: wp.array(dtype=wp.mat33),  # [C] population covariance [m^2]
+    rows_out: wp.array2d(dtype=wp.float64),  # [C, ROW_WIDTH] the whole row, for one host copy
 ):
     c = wp.tid()
+    if c >= cluster_count[0]:
+        return
     inv = wp.float64(1.0) / wp.float64(count[c])
     x = sums[c, 0] * inv
     y = sums[c, 1] * inv
@@ -143,4 +166,20 @@ def finish_cluster_table(
     yy = float(cov[c, 3] * inv)
     yz = float(cov[c, 4] * inv)
     zz = float(cov[c, 5] * inv)
-    covariance_out[c] = wp.mat33(xx, xy, xz, xy, yy, yz, xz, yz, zz)
+    cv = wp.mat33(xx, xy, xz, xy, yy, yz, xz, yz, zz)
+    covariance_out[c] = cv
+    # the row as the host table reads it (float64 holds every float32 and int32 exactly)
+    rows_out[c, 0] = wp.float64(count[c])
+    cen = centroid_out[c]
+    for k in range(3):
+        rows_out[c, 1 + k] = wp.float64(cen[k])
+        rows_out[c, 4 + k] = wp.float64(bbox_min[c, k])
+        rows_out[c, 7 + k] = wp.float64(bbox_max[c, k])
+        for j in range(3):
+            rows_out[c, 12 + 3 * k + j] = wp.float64(cv[k, j])
+    rows_out[c, 10] = wp.float64(refl_mean_out[c])
+    rows_out[c, 11] = wp.float64(refl_max_out[c])
+    rows_out[c, 21] = wp.float64(range_out[c])
+    rows_out[c, 22] = wp.float64(time_first[c])
+    rows_out[c, 23] = wp.float64(time_last[c])
+    rows_out[c, 24] = wp.float64(time_mean_out[c])

@@ -64,6 +64,10 @@ class ClusterConfig:
 
     eps_m: float = 0.5
     min_points: int = 1
+    # "metric": eps in metres everywhere; "angular": across the beam eps scales with range
+    # (eps·range/reference_range_m), so near drones resolve and far sparse returns join
+    space: str = "metric"
+    reference_range_m: float = 100.0
 
 
 @dataclass

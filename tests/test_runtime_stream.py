@@ -136,6 +136,27 @@ def test_frames_in_order_none_dropped_with_growth_and_slow_source():
     assert runner.stats.slot_growths >= 1
 
 
+class _SlowReader(_DetectPipeline):
+    """A host stage that reads the per-point host copies only after the next frame's detection
+    has had time to overwrite the detector's buffers."""
+
+    def step(self, frame):
+        detection = self.detector.detect(frame)
+        time.sleep(0.05)
+        return frame.index, np.array(detection.points, copy=True), np.array(detection.labels, copy=True)
+
+
+def test_host_stage_reading_late_sees_its_own_frame():
+    frames = _frames([3000, 2500, 3500, 2000, 3000], seed=7)
+    plain = _SlowReader()
+    expected = [plain.step(f) for f in frames]
+    got = list(StreamedRunner(_SlowReader()).run(frames))
+    for (ia, pa, la), (ib, pb, lb) in zip(expected, got):
+        assert ia == ib
+        np.testing.assert_array_equal(pa, pb)
+        np.testing.assert_array_equal(la, lb)
+
+
 def test_ring_of_three_and_rerun_reuses_slots():
     frames = _frames([400] * 7, seed=5)
     runner = StreamedRunner(_DetectPipeline(), ring_size=3)

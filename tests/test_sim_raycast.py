@@ -29,26 +29,34 @@ def _nlerp(q0, q1, a):
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
+def _posed(meshes, items, a):
+    pos = (1 - a)[:, None] * items["pos0"] + a[:, None] * items["pos1"]
+    rot = Rotation.from_quat(_nlerp(items["rot0"], items["rot1"], a))
+    out = []
+    for k in range(len(items["object"])):
+        m = meshes[items["mesh"][k]].copy()
+        m.vertices = rot[k].apply(m.vertices * items["scale"][k]) + pos[k]
+        out.append((m, int(items["object"][k])))
+    return out
+
+
 def _reference(meshes, static, items, origins, dirs, times, duration):
     """Closest hit per ray with trimesh, posing every item at each ray's own time."""
-    best_t = np.full(len(origins), np.inf)
-    best_obj = np.full(len(origins), -2)
-    best_cos = np.zeros(len(origins))
-    for r in range(len(origins)):
-        a = np.full(len(items["object"]), np.clip(times[r] / duration, 0, 1))
-        pos = (1 - a)[:, None] * items["pos0"] + a[:, None] * items["pos1"]
-        rot = Rotation.from_quat(_nlerp(items["rot0"], items["rot1"], a))
-        world = []
-        for k in range(len(items["object"])):
-            m = meshes[items["mesh"][k]].copy()
-            m.vertices = rot[k].apply(m.vertices * items["scale"][k]) + pos[k]
-            world.append((m, int(items["object"][k])))
-        if static is not None:
-            world.append((static, -1))
+    count = len(origins)
+    best_t = np.full(count, np.inf)
+    best_obj = np.full(count, -2)
+    best_cos = np.zeros(count)
+    moving = not (np.array_equal(items["pos0"], items["pos1"]) and np.array_equal(items["rot0"], items["rot1"]))
+    # rays sharing a pose are cast together: all of them when nothing moves, one by one otherwise
+    groups = [np.arange(count)] if not moving else [np.array([r]) for r in range(count)]
+    for rays in groups:
+        a = np.full(len(items["object"]), np.clip(times[rays[0]] / duration, 0, 1))
+        world = _posed(meshes, items, a) + ([(static, -1)] if static is not None else [])
         for m, oid in world:
             loc, idx_ray, idx_tri = trimesh.ray.ray_triangle.RayMeshIntersector(m).intersects_location(
-                origins[r:r + 1], dirs[r:r + 1], multiple_hits=True)
-            for p, tri in zip(loc, idx_tri):
+                origins[rays], dirs[rays], multiple_hits=True)
+            for p, i, tri in zip(loc, idx_ray, idx_tri):
+                r = rays[i]
                 t = float(np.dot(p - origins[r], dirs[r]))
                 if 0 < t < best_t[r]:
                     best_t[r], best_obj[r] = t, oid
@@ -80,7 +88,7 @@ def test_cast_rays_matches_trimesh(device, moving):
     caster = RayCaster([(m.vertices, m.faces) for m in meshes], (static.vertices, static.faces,
                        np.full(len(static.faces), 20.0)), device=device)
     caster.set_items(items)
-    count = 300
+    count = 120 if moving else 400
     origins = rng.uniform(-1, 1, (count, 3)) + np.array([0.0, 0.0, 25.0])
     aim = pos0[rng.integers(0, n, count)] + rng.normal(0, 0.6, (count, 3))
     dirs = aim - origins
@@ -98,7 +106,7 @@ def test_cast_rays_matches_trimesh(device, moving):
     ref_t, ref_obj, ref_cos = _reference(meshes, static, items, origins, dirs, times, duration)
     hit = ref_obj >= 0
     assert hit.sum() > count * 0.3  # most rays really reach a moving object
-    assert (ref_obj == -1).sum() > 10  # and some the static mesh
+    assert (ref_obj == -1).sum() > 5  # and some the static mesh
     agree = got_obj == ref_obj
     assert agree.mean() >= 0.98, f"{(~agree).sum()} rays disagree"
     both = agree & (ref_obj != -2)

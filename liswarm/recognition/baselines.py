@@ -24,7 +24,7 @@ def _make(name: str, seed: int):
     if name == "knn":
         return make_pipeline(StandardScaler(), KNeighborsClassifier(n_neighbors=7))
     if name == "svm":
-        return make_pipeline(StandardScaler(), SVC(C=10.0, gamma="scale", probability=False, random_state=seed))
+        return make_pipeline(StandardScaler(), SVC(C=10.0, gamma="scale", random_state=seed))
     return RandomForestClassifier(n_estimators=200, min_samples_leaf=2, n_jobs=-1, random_state=seed)
 
 

@@ -35,10 +35,18 @@ def train(
     epochs: int = typer.Option(30, help="Training epochs."),
     seed: int = typer.Option(TRAIN_SEED, help="Seed of the training scenes and of the network."),
     alpha_features: bool = typer.Option(False, help="Fuse the alpha-shape features into the network."),
+    init: Path = typer.Option(None, "--init", help="Start from these weights (fine-tuning)."),
+    threads: int = typer.Option(0, help="torch CPU threads (0 = torch's default; 1 is faster on a busy machine)."),
 ):
     """Train the drone/bird PointNet on simulated scenes and write its weights."""
+    import torch
+
     from liswarm.recognition.train import train_pointnet
-    from liswarm.recognition.weights_io import save_weights
+    from liswarm.recognition.weights_io import load_weights, save_weights
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+    init_state = load_weights(init)[0] if init is not None else None
 
     if scenes < 1 or epochs < 1 or targets < 1:
         raise InputError(f"train: scenes, targets and epochs must be >= 1, got {scenes}, {targets}, {epochs}")
@@ -47,7 +55,7 @@ def train(
     sim_s = time.perf_counter() - t0
     typer.echo(f"{len(data)} samples ({int((data.label == 0).sum())} drone, {int((data.label == 1).sum())} bird) in {sim_s:.0f} s")
     result = train_pointnet(
-        data, epochs=epochs, seed=seed, alpha_features=alpha_features,
+        data, epochs=epochs, seed=seed, alpha_features=alpha_features, init_state=init_state,
         progress=lambda e, n, loss: typer.echo(f"epoch {e}/{n}: loss {loss:.4f}"),
     )
     meta = dict(result.meta, train_seed=seed, train_scenes=scenes, train_seconds=round(result.seconds, 1), simulate_seconds=round(sim_s, 1))
@@ -59,17 +67,17 @@ def _table(results: dict):
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title="drone vs bird accuracy (fresh simulated scenes)")
-    table.add_column("model")
-    cols = [("frames", k) for k in ("1", "3", "5", "10")] + [("range", b) for b in ("<50", "50-100", "100-200", ">200")]
-    cols += [("speed", b) for b in ("static", "0-5", "5-10", "10-20")]
-    for g, b in cols:
-        table.add_column(f"{g[0]}:{b}", justify="right")
-    table.add_column("all", justify="right")
+    models = [m for m, r in results.items() if isinstance(r, dict) and "frames" in r]
+    table = Table(title="drone vs bird accuracy [%] (fresh simulated scenes)")
+    table.add_column("band")
+    for m in models:
+        table.add_column(m, justify="right")
+    rows = [("frames", k) for k in ("1", "3", "5", "10")] + [("range", b) for b in ("<50", "50-100", "100-200", ">200")]
+    rows += [("speed", b) for b in ("static", "0-5", "5-10", "10-20")]
     fmt = lambda v: "-" if v is None else f"{100 * v:.2f}"  # noqa: E731
-    for name, r in results.items():
-        if isinstance(r, dict) and "frames" in r:
-            table.add_row(name, *[fmt(r[g].get(b)) for g, b in cols], fmt(r["overall"]))
+    for group, band in rows:
+        table.add_row(f"{group} {band}", *[fmt(results[m][group].get(band)) for m in models])
+    table.add_row("all", *[fmt(results[m]["overall"]) for m in models])
     Console().print(table)
 
 

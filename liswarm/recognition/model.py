@@ -73,7 +73,8 @@ def global_descriptors(points, mask, has_refl, point_total, range_m, frames, spe
 
 
 class PointNetClassifier(nn.Module):
-    """Shared Conv1D 4→64→128→256, masked max-pool, fused with descriptors, MLP head → logits.
+    """Shared Conv1D (4→32→64→128 as shipped; the paper-sized 4→64→128→256 also fits), masked
+    max-pool, fused with the descriptors, MLP head → logits.
 
     Args:
         widths: channels of the shared Conv1D layers.
@@ -82,7 +83,7 @@ class PointNetClassifier(nn.Module):
         class_count: output classes (drone, bird).
     """
 
-    def __init__(self, *, widths=(64, 128, 256), descriptor_count: int = len(DESCRIPTOR_NAMES), hidden: int = 128, class_count: int = 2):
+    def __init__(self, *, widths=(32, 64, 128), descriptor_count: int = len(DESCRIPTOR_NAMES), hidden: int = 64, class_count: int = 2):
         super().__init__()
         layers, c_in = [], 4
         for w in widths:

@@ -53,13 +53,14 @@ def train_pointnet(
     batch_size: int = 256,
     lr: float = 2e-3,
     seed: int = 0,
-    widths=(64, 128, 256),
-    hidden: int = 128,
+    widths=(32, 64, 128),
+    hidden: int = 64,
     refl_drop_fraction: float = 0.2,
     alpha_features: bool = False,
     alpha_radius_m: float = 0.3,
     unknown_below_points: int = 3,
     max_steps: int | None = None,
+    init_state: dict | None = None,
     progress=None,
 ) -> TrainResult:
     """Trains PointNet (no T-Net) on ``data`` (a `Dataset`); reflectivity is dropped on a fraction
@@ -67,6 +68,7 @@ def train_pointnet(
 
     Args:
         max_steps: stop after this many optimiser steps (tests).
+        init_state: start from these weights (a state_dict of the same architecture).
         progress: optional callable(epoch, epochs, loss).
     """
     import torch
@@ -89,6 +91,8 @@ def train_pointnet(
     rows = np.flatnonzero(keep)
     descriptor_count = len(DESCRIPTOR_NAMES) + (alpha.shape[1] if alpha is not None else 0)
     model = PointNetClassifier(widths=widths, descriptor_count=descriptor_count, hidden=hidden, class_count=len(CLASSES))
+    if init_state is not None:
+        model.load_state_dict(init_state)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     steps_per_epoch = max(1, math.ceil(len(rows) / batch_size))
     total_steps = epochs * steps_per_epoch if max_steps is None else max_steps

@@ -16,7 +16,7 @@ from liswarm.runtime.ring import HostSlot, PinnedRing
 from liswarm.runtime.runner import RuntimeStats, StreamedRunner
 from liswarm.runtime.source import FrameFeeder
 from liswarm.runtime.streams import CopyStream, DeviceInputs
-from liswarm.runtime.work import CapturedDetect, PlainDetect, is_capturable
+from liswarm.runtime.work import CapturedDetect, PlainDetect, UploadedDetect, is_capturable
 
 __all__ = [
     "CaptureLock",
@@ -30,5 +30,6 @@ __all__ = [
     "PlainDetect",
     "RuntimeStats",
     "StreamedRunner",
+    "UploadedDetect",
     "is_capturable",
 ]

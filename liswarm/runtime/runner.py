@@ -22,6 +22,8 @@ import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
+import numpy as np
+
 from liswarm.errors import InputError
 from liswarm.runtime.locks import CaptureLock
 from liswarm.runtime.ring import PinnedRing
@@ -40,7 +42,9 @@ class RuntimeStats:
     slot_growths: int = 0
     graph_captures: int = 0
     graph_replays: int = 0
-    mode: str = ""  # "captured" (graph + copy stream) or "plain" (detector.detect in a thread)
+    # "captured" (copy stream + graph replay), "uploaded" (copy stream + plain launches) or
+    # "plain" (detector.detect on the device thread)
+    mode: str = ""
 
     @property
     def fps(self) -> float:
@@ -66,11 +70,21 @@ class _Handoff:
 HOST_COPIES = ("points", "reflectivity", "offset_s", "labels")
 
 
-def _materialize(detection) -> list:
-    """Forces the detection's host copies; returns them (numpy arrays)."""
+def _materialize(detection, *, own: bool) -> list:
+    """Forces the detection's host copies; returns them (numpy arrays).
+
+    With ``own`` (the CPU device, where ``wp.array.numpy()`` is a view of the Warp buffer, not a
+    copy) arrays that do not own their memory are replaced by copies of their own.
+    """
     made = []
     for name in HOST_COPIES:
         value = getattr(detection, name, None)
+        if own and isinstance(value, np.ndarray) and not value.flags.owndata:
+            value = value.copy()
+            try:
+                setattr(detection, name, value)
+            except AttributeError:  # a read-only property: the cached value lives in __dict__
+                detection.__dict__[name] = value
         if value is not None:
             made.append(value)
     grouping = getattr(type(detection), "_grouping", None)
@@ -82,8 +96,9 @@ def _materialize(detection) -> list:
 class _DeviceWorker(threading.Thread):
     """Uploads and detects frames in order; hands (frame, detection, slot still held) to the caller."""
 
-    def __init__(self, work, ring, filled, detected, stop, ahead, feeder):
+    def __init__(self, work, ring, filled, detected, stop, ahead, feeder, *, own_copies: bool):
         super().__init__(name="liswarm-device", daemon=True)
+        self.own_copies = own_copies
         self.work, self.ring, self.filled, self.detected = work, ring, filled, detected
         self.stop, self.ahead, self.feeder = stop, ahead, feeder
 
@@ -126,7 +141,7 @@ class _DeviceWorker(threading.Thread):
                     queued = nxt if (nxt is END or isinstance(nxt, Failure)) else work.upload(nxt)
             detection = work.collect(sub)
             slot = sub.slot
-            host = _materialize(detection)
+            host = _materialize(detection, own=self.own_copies)
             # the slot can be refilled now unless the result still points into its memory
             aliased = any(slot.holds(array) for array in host)
             frame = slot.frame
@@ -166,11 +181,13 @@ class StreamedRunner:
         # shared by the caller's host stages and the frame source, exclusive for a graph capture:
         # a capture must not record their launches
         self.device_lock = CaptureLock()
-        self.work = make_work(pipeline.detector, device=str(pipeline.device), cuda_graph=cuda_graph, lock=self.device_lock)
+        self.work = make_work(pipeline.detector, device=str(pipeline.device), cuda_graph=cuda_graph,
+                              lock=self.device_lock)
         self.timeout_s = float(timeout_s)
         self.capacity = int(capacity)
         self.ring = None
-        self.stats = RuntimeStats(mode="captured" if hasattr(self.work, "graphs") else "plain")
+        mode = {"CapturedDetect": "captured", "UploadedDetect": "uploaded"}.get(type(self.work).__name__, "plain")
+        self.stats = RuntimeStats(mode=mode)
         self._handoff = _Handoff()
 
     def _finish(self, frame, detection):
@@ -196,16 +213,20 @@ class StreamedRunner:
             frame arrived for ``timeout_s``.
         """
         if self.ring is None:
-            self.ring = PinnedRing(self.ring_size, capacity=self.capacity, pinned=None if str(self.pipeline.device) != "cpu" else False)
+            on_cpu = str(self.pipeline.device) == "cpu"  # no transfers to speed up: plain host memory
+            self.ring = PinnedRing(self.ring_size, capacity=self.capacity, pinned=False if on_cpu else None)
         ring = self.ring
         stop = threading.Event()
         filled: queue.Queue = queue.Queue(maxsize=self.ring_size)
         detected: queue.Queue = queue.Queue(maxsize=1)
         ahead = threading.Semaphore(2)  # frame k+2 starts on the device once frame k is finished
         feeder = FrameFeeder(frames, ring, filled, stop, lock=self.device_lock)
-        worker = _DeviceWorker(self.work, ring, filled, detected, stop, ahead, feeder)
+        worker = _DeviceWorker(self.work, ring, filled, detected, stop, ahead, feeder,
+                               own_copies=str(self.pipeline.device) == "cpu")
         stats = self.stats
-        stats.frames, t0 = 0, time.perf_counter()
+        graphs = getattr(self.work, "graphs", None)
+        captures0, replays0 = (graphs.captures, graphs.replays) if graphs is not None else (0, 0)
+        stats.frames, stats.graph_captures, stats.graph_replays, t0 = 0, 0, 0, time.perf_counter()
         feeder.start()
         worker.start()
         try:
@@ -235,7 +256,7 @@ class StreamedRunner:
             else:
                 self.ring.reset()
             stats.wall_s = time.perf_counter() - t0
-            stats.slot_growths += feeder.grown
+            stats.slot_growths = feeder.grown
             graphs = getattr(self.work, "graphs", None)
-            if graphs is not None:
-                stats.graph_captures, stats.graph_replays = graphs.captures, graphs.replays
+            if graphs is not None:  # counters of this run
+                stats.graph_captures, stats.graph_replays = graphs.captures - captures0, graphs.replays - replays0

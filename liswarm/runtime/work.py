@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from liswarm.runtime.graph import GraphCache
 from liswarm.runtime.streams import CopyStream, DeviceInputs
 
-__all__ = ["CapturedDetect", "PlainDetect", "Submitted", "is_capturable", "make_work"]
+__all__ = ["CapturedDetect", "PlainDetect", "Submitted", "UploadedDetect", "is_capturable", "make_work"]
 
 
 def is_capturable(detector) -> bool:
@@ -119,8 +119,48 @@ class CapturedDetect:
         return self.detector.collect(sub.slot.frame)
 
 
+class UploadedDetect:
+    """Uploads on the copy stream ahead of time, then ``detector.detect_uploaded`` (plain launches).
+
+    For a detector that cannot be captured but can start from inputs already on the device::
+
+        detector.detect_uploaded(frame, points, reflectivity, offset_s) -> DetectionResult
+            # like detect(frame), the first frame.point_count rows already on the device
+
+    Frame k+1's copy overlaps frame k's compute; the device's current stream waits on the copy's
+    event before the detector's first launch.
+    """
+
+    uploads_ahead = True
+
+    def __init__(self, detector, *, device: str, capacity: int = 1 << 16):
+        self.detector = detector
+        self.device = device
+        self.copies = CopyStream(device=device)
+        self.inputs = [DeviceInputs(capacity, device=device) for _ in range(2)]
+        self._next = 0
+
+    def upload(self, slot) -> Submitted:
+        inputs = self.inputs[self._next]
+        self._next ^= 1
+        return Submitted(slot, inputs, self.copies.upload(slot, inputs))
+
+    def launch(self, sub: Submitted):
+        self.copies.order_compute_after(sub.upload_event)
+        sub.launched = True
+
+    def collect(self, sub: Submitted):
+        inputs = sub.inputs
+        result = self.detector.detect_uploaded(sub.slot.frame, inputs.points, inputs.reflectivity, inputs.offset_s)
+        inputs.free = self.copies.record_compute()
+        return result
+
+
 def make_work(detector, *, device: str, cuda_graph: bool = True, lock=None):
-    """`CapturedDetect` when the detector has the protocol, else `PlainDetect`."""
+    """`CapturedDetect` when the detector has the capture protocol, `UploadedDetect` when it can
+    start from device inputs, else `PlainDetect`."""
     if is_capturable(detector):
         return CapturedDetect(detector, device=device, cuda_graph=cuda_graph, lock=lock)
+    if callable(getattr(detector, "detect_uploaded", None)):
+        return UploadedDetect(detector, device=device)
     return PlainDetect(detector)

@@ -34,7 +34,7 @@ def simulate(
     out: Path = typer.Option(..., "--out", "-o", help="Folder to write the recording to."),
     drones: int = typer.Option(500, "--drones", help="Drones in the show."),
     birds: int = typer.Option(10, "--birds", help="Birds, in flocks crossing the view."),
-    seconds: float = typer.Option(10.0, "--seconds", help="Length of the recording [s]."),
+    seconds: float = typer.Option(10.0, "--seconds", help="Length of the recording, in seconds."),
     seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives the same output."),
     device: str = typer.Option(None, "--device", help="Warp device for the ray casting: cpu or cuda:N."),
     fmt: str = typer.Option("pcd", "--format", help="Frame format: pcd, las, laz, lvx2 or ros2."),

@@ -122,10 +122,18 @@ class DBSCAN:
         self.grid.reserve(self.capacity)  # before any graph capture: build must not reallocate
         return self.grid
 
-    def reserve(self, count: int):
-        """Grows the buffers to hold ``count`` points (geometric growth, never shrinks)."""
+    def reserve(self, count: int) -> bool:
+        """Grows the buffers to hold ``count`` points (geometric growth, never shrinks); True if
+        they were reallocated."""
         if count > self.capacity:
             self._allocate(max(int(count), int(self.capacity * 1.5) + 1))
+            return True
+        return False
+
+    def supports_device_count(self, coordinate_bound: float) -> bool:
+        """Whether `enqueue` (a device count) works for coordinates up to ``coordinate_bound`` [m]:
+        it needs the sorted-cell search with cell keys of at most 21 bits per axis."""
+        return self.neighbor_search == "cells" and _key_bits(self.eps, coordinate_bound) <= 21
 
     def run(self, points, count: int | None = None, *, coordinate_bound: float | None = None):
         """Clusters the first ``count`` points.
@@ -176,12 +184,9 @@ class DBSCAN:
                 raise InputError(f"dbscan: launch count {n} outside [1, {self.capacity}] (call reserve first)")
             count_dev.fill_(n)
         eps = self.eps
-        # float32 cell binning and query bounds round at about 1.2e-7 of the coordinate's
-        # magnitude on each side; the margin keeps every neighbour's cell inside the query
-        radius = eps * (1.0 + 4.0 * _BAND) + 1e-6 * float(coordinate_bound)
+        radius = _cell_width(eps, coordinate_bound)
         lo, hi, e64 = eps * eps * (1.0 - _BAND), eps * eps * (1.0 + _BAND), wp.float64(eps * eps)
-        # key bits per axis: enough for every cell within the bound, two cells to spare each side
-        bits = max(4, int(math.ceil(math.log2(float(coordinate_bound) / radius + 8.0))) + 1)
+        bits = _key_bits(eps, coordinate_bound)
         cells = self.neighbor_search == "cells" and bits <= 21
         if not cells and count_dev is count:
             raise InputError(f"dbscan: a device count needs the 'cells' search and a coordinate bound within "
@@ -239,6 +244,17 @@ class DBSCAN:
     def core_flags(self):
         """``wp.array(dtype=wp.int32)`` of the last run's core flags (1 = core), capacity-long."""
         return self.core
+
+
+def _cell_width(eps: float, coordinate_bound: float) -> float:
+    # float32 cell binning and query bounds round at about 1.2e-7 of the coordinate's
+    # magnitude on each side; the margin keeps every neighbour's cell inside the query
+    return eps * (1.0 + 4.0 * _BAND) + 1e-6 * float(coordinate_bound)
+
+
+def _key_bits(eps: float, coordinate_bound: float) -> int:
+    # key bits per axis: enough for every cell within the bound, two cells to spare each side
+    return max(4, int(math.ceil(math.log2(float(coordinate_bound) / _cell_width(eps, coordinate_bound) + 8.0))) + 1)
 
 
 def _check_numpy_points(points) -> np.ndarray:

@@ -1,8 +1,15 @@
 """One frame through detection: preprocess -> downsample -> cluster -> reduce, on one device.
 
 Data stays on the device between the stages; the host receives the cluster table and, on request,
-the clustered points. Each stage ends with one small host read (its output count), which is where
-the per-stage timings are taken.
+the clustered points. Two paths share every kernel and give identical results:
+
+- `Detector.detect(frame)` (plain): each stage ends with one small host read (its output count),
+  which is where the per-stage timings are taken; launches are sized to the counts.
+- The capturable path (the runtime's protocol, liswarm/runtime/work.py): `reserve(n)` grows the
+  buffers, `enqueue(points, reflectivity, offset_s, count)` launches every stage with the counts in
+  device arrays and launches spanning the capacities (no host read, no allocation: one CUDA graph
+  serves every frame size up to the capacity), `collect(frame)` reads one summary (counts, ground
+  plane) and the packed cluster rows. `detect_enqueued(frame)` runs that path directly.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ from liswarm.frame import Frame
 from liswarm.stages.cluster import DBSCAN
 from liswarm.stages.downsample import VoxelDownsampler
 from liswarm.stages.preprocess import Preprocessor
+from liswarm.stages.preprocess import ground_from_state
 from liswarm.stages.reduce import ClusterReducer, ClusterTable
 
 __all__ = ["DetectionResult", "Detector"]
@@ -87,6 +95,9 @@ class DetectionResult:
 class Detector:
     """Runs the detection stages on frames, reusing every buffer.
 
+    Also a capturable detector in the runtime's sense (`capturable`, `reserve`, `graph_key`,
+    `enqueue`, `collect`; module docstring).
+
     Args:
         config: the top `Config` (its preprocess, downsample and cluster sections are used).
         capacity: points per frame the buffers hold before they grow.
@@ -106,6 +117,12 @@ class Detector:
         self.preprocess = Preprocessor(self.config.preprocess, capacity=cap, device=dev)
         self.downsample = VoxelDownsampler(self.config.downsample, capacity=cap, device=dev)
         self.reduce = ClusterReducer(capacity=max(cap // 16, 16), device=dev)
+        from liswarm.kernels import detect as kernels
+
+        self.kernels = kernels
+        self.summary = self.wp.zeros(kernels.SUMMARY_WIDTH, dtype=self.wp.float64, device=dev)
+        self.count_in = self.wp.zeros(1, dtype=self.wp.int32, device=dev)  # `detect_enqueued`'s count
+        self._grown = False  # buffers reallocated outside `reserve` (clusters past capacity in `collect`)
         self.capacity = 0
         self._grow(cap)
 
@@ -171,3 +188,127 @@ class Detector:
     def _bound(self) -> float:
         # preprocessing keeps nothing beyond max_range_m: no need to measure |coordinate|
         return float(self.config.preprocess.max_range_m)
+
+    # ---- the capturable path (liswarm/runtime/work.py protocol) ------------------------------
+
+    @property
+    def capturable(self) -> bool:
+        """Whether `enqueue` works for this config: DBSCAN's device-count path needs its
+        sorted-cell search, i.e. max_range_m within 2^20 cells of eps (true for any sane config)."""
+        return self.cluster.supports_device_count(self._bound())
+
+    def reserve(self, point_count: int) -> bool:
+        """Grows every buffer to hold a frame of ``point_count`` points (x1.5 at least).
+
+        Returns:
+            True if any buffer was reallocated since the last call (then `graph_key` changed and a
+            captured graph of `enqueue` must be captured again).
+        """
+        n = int(point_count)
+        grew = [stage.reserve(n) for stage in (self.preprocess, self.downsample, self.cluster)]
+        grown, self._grown = any(grew) or self._grown, False
+        return grown
+
+    def graph_key(self) -> tuple:
+        """What a captured `enqueue` depends on: the capacities (a reallocation always raises one)."""
+        return ("detector", self.preprocess.capacity, self.downsample.capacity, self.cluster.capacity,
+                self.reduce.capacity)
+
+    def enqueue(self, points, reflectivity, offset_s, count):
+        """Enqueues the whole detection of one frame: no host read, no allocation.
+
+        Args:
+            points: ``wp.array(vec3)`` [m]; reflectivity, offset_s: ``wp.array(float32)``; on this
+                device, at least ``count`` rows (rows past it are ignored).
+            count: ``wp.array(int32)`` [1], the frame's point count on the device; at most the
+                capacity `reserve` was last called with.
+        """
+        if not self.capturable:
+            raise InputError(f"detect: enqueue needs cluster.eps_m ({self.config.cluster.eps_m} m) within 2^20 "
+                             f"cells of preprocess.max_range_m ({self._bound()} m); use detect()")
+        wp, pre = self.wp, self.preprocess
+        pre.enqueue(points, reflectivity, offset_s, count)
+        if self.config.downsample.enabled:
+            self.downsample.enqueue(pre.points_out, pre.refl_out, pre.offset_out, pre.kept)
+        pts, refl, offs, m = self._clustered()
+        self.cluster.enqueue(pts, m, coordinate_bound=self._bound())
+        self._enqueue_reduce()
+        wp.launch(self.kernels.write_detection_summary, dim=1,
+                  inputs=[count, pre.kept, m, self.cluster.cluster_count, pre.removed, pre.ground],
+                  outputs=[self.summary], device=self.device)
+
+    def collect(self, frame: Frame) -> DetectionResult:
+        """The `DetectionResult` of the last enqueued frame: one summary read, one copy of the rows.
+
+        Args:
+            frame: the frame that was enqueued (its point count is checked against the device's).
+        """
+        t = time.perf_counter()
+        k = self.kernels
+        s = self.summary.numpy()
+        n, kept, m, clusters = (int(s[k.SUMMARY_INPUT + i]) for i in range(4))
+        if n != frame.point_count:
+            raise RuntimeError(f"detect: collect got frame {frame.index} of {frame.point_count} points, "
+                               f"the device worked on {n}")
+        if clusters > self.reduce.capacity:
+            # more clusters than the reducer holds (never truncated): grow, reduce this frame again;
+            # the next `reserve` reports the growth, so the graph is captured again
+            self.reduce.reserve(clusters)
+            self._grown = True
+            self._enqueue_reduce()
+        table = self.reduce.table(clusters)
+        removed = dict(zip(("reflectivity", "range", "outlier", "ground", "below_height"),
+                           (int(v) for v in s[k.SUMMARY_REMOVED:k.SUMMARY_REMOVED + 5])))
+        plane, inliers = ground_from_state(s[k.SUMMARY_GROUND:k.SUMMARY_GROUND + 8])
+        report = {
+            "input_points": n,
+            "preprocessed_points": kept,
+            "downsampled_points": m,
+            "clusters": clusters,
+            "removed": removed,
+            "ground_plane": None if plane is None else ([float(v) for v in plane[0]], float(plane[1])),
+            "ground_inliers": inliers,
+        }
+        pts, refl, offs, _ = self._clustered()
+        timings = {"collect": (time.perf_counter() - t) * 1e3}
+        return DetectionResult(table, head(pts, m), head(refl, m), head(offs, m), head(self.cluster.labels, m),
+                               timings, report)
+
+    def detect_enqueued(self, frame: Frame) -> DetectionResult:
+        """`detect` through the capturable path run directly (upload, reserve, enqueue, collect):
+        what the runtime captures in a CUDA graph, here launched plainly. Same result as `detect`."""
+        if not isinstance(frame, Frame):
+            raise InputError(f"detect: expected a liswarm.Frame, got {type(frame).__name__}")
+        self.upload(frame)
+        self.enqueue(self.points_in, self.refl_in, self.offset_in, self.count_in)
+        return self.collect(frame)
+
+    def upload(self, frame: Frame) -> bool:
+        """Copies ``frame`` into the detector's input buffers and count, and reserves for it.
+
+        Returns:
+            True if a buffer was reallocated (a captured `enqueue` of these inputs is stale).
+        """
+        n = frame.point_count
+        grew = n > self.capacity
+        if grew:
+            self._grow(max(n, int(self.capacity * 1.5) + 1))
+        if n:
+            self.points_in[:n].assign(frame.points)
+            self.refl_in[:n].assign(frame.reflectivity)
+            self.offset_in[:n].assign(frame.offset_s)
+        self.count_in.fill_(n)
+        return self.reserve(n) or grew
+
+    def _clustered(self):
+        """The arrays DBSCAN clusters (capacity-long) and their count on the device."""
+        pre = self.preprocess
+        if self.config.downsample.enabled:
+            ds = self.downsample
+            return ds.centroid, ds.reflectivity, ds.offset_s, ds.voxel_count
+        return pre.points_out, pre.refl_out, pre.offset_out, pre.kept
+
+    def _enqueue_reduce(self):
+        pts, refl, offs, m = self._clustered()
+        self.reduce.enqueue(pts, refl, offs, self.cluster.labels, m, self.cluster.cluster_count,
+                            dim=self.cluster.capacity)

@@ -3,7 +3,9 @@
 Keys are sorted (`wp.utils.radix_sort_pairs`, 64-bit), runs of equal keys found with a flag kernel
 and an inclusive `array_scan`; one thread per run reduces it. Voxels come out in key order
 (band, then x, y, z). The voxel count stays in a device array (`VoxelResult.voxel_count_device`);
-`run` reads it back once at the end unless ``read_count=False``.
+`run` reads it back once at the end unless ``read_count=False``. `enqueue` takes the point count as
+a device array and spans the capacity (rows past the count get a key that sorts last), so it can
+be captured once in a CUDA graph and replayed for any frame size up to the capacity.
 """
 
 from __future__ import annotations
@@ -83,6 +85,7 @@ class VoxelDownsampler:
         self.sizes = wp.array(sizes, dtype=wp.float32, device=dev)
         self.voxel_count = wp.zeros(1, dtype=wp.int32, device=dev)
         self.passed = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.point_count_in = wp.zeros(1, dtype=wp.int32, device=dev)  # `run`'s host count, on the device
         self.capacity = 0
         self._allocate(max(int(capacity), 1))
 
@@ -98,6 +101,13 @@ class VoxelDownsampler:
         self.offset_s = wp.zeros(capacity, dtype=wp.float32, device=dev)
         self.point_count = wp.zeros(capacity, dtype=wp.int32, device=dev)
 
+    def reserve(self, count: int) -> bool:
+        """Grows the buffers to hold ``count`` points (x1.5 at least); True if they were reallocated."""
+        if count <= self.capacity:
+            return False
+        self._allocate(max(int(count), int(self.capacity * 1.5) + 1))
+        return True
+
     def run(self, points, reflectivity, offset_s, count: int, *, read_count: bool = True) -> VoxelResult:
         """Downsamples the first ``count`` points.
 
@@ -109,27 +119,44 @@ class VoxelDownsampler:
         Returns:
             `VoxelResult`; arrays are sliced to the voxel count when it was read, else capacity-long.
         """
-        wp, k, dev = self.wp, self.kernels, self.device
         n = int(count)
-        if n > self.capacity:
-            self._allocate(max(n, int(self.capacity * 1.5) + 1))
-        self.passed.zero_()
+        self.reserve(n)
         if n == 0:
+            self.passed.zero_()
             self.voxel_count.zero_()
             return self._result(0, read_count)
-        wp.launch(k.compute_voxel_keys, dim=n, inputs=[points[:n], self.edges, self.sizes, self.edge_count],
+        self.point_count_in.fill_(n)
+        self.launch(points, reflectivity, offset_s, self.point_count_in, n)
+        return self._result(int(self.voxel_count.numpy()[0]) if read_count else -1, read_count)
+
+    def enqueue(self, points, reflectivity, offset_s, count) -> VoxelResult:
+        """`launch` over the whole capacity with the count on the device: no host read, one CUDA
+        graph for every frame size up to the capacity (call `reserve` first). Capacity-long result."""
+        self.launch(points, reflectivity, offset_s, count, self.capacity)
+        return self._result(-1, False)
+
+    def launch(self, points, reflectivity, offset_s, count, dim: int):
+        """Enqueues the downsampling with no host read and no allocation.
+
+        Args:
+            points, reflectivity, offset_s: ``wp.array`` vec3 / float32 / float32, at least ``count`` rows.
+            count: ``wp.array(int32)`` [1], the point count on the device.
+            dim: threads per launch, count <= dim <= capacity (rows past the count sort last).
+        """
+        wp, k, dev = self.wp, self.kernels, self.device
+        self.passed.zero_()
+        wp.launch(k.compute_voxel_keys, dim=dim, inputs=[points, self.edges, self.sizes, self.edge_count, count],
                   outputs=[self.keys, self.index, self.passed], device=dev)
-        wp.utils.radix_sort_pairs(self.keys, self.index, n)
-        wp.launch(k.mark_voxel_starts, dim=n, inputs=[self.keys], outputs=[self.start], device=dev)
-        wp.utils.array_scan(self.start[:n], self.voxel_id[:n], inclusive=True)
+        wp.utils.radix_sort_pairs(self.keys, self.index, dim)
+        wp.launch(k.mark_voxel_starts, dim=dim, inputs=[self.keys, count], outputs=[self.start], device=dev)
+        wp.utils.array_scan(self.start[:dim], self.voxel_id[:dim], inclusive=True)
         wp.launch(
             k.reduce_voxels,
-            dim=n,
-            inputs=[self.keys, self.index, self.start, self.voxel_id, points, reflectivity, offset_s, n],
+            dim=dim,
+            inputs=[self.keys, self.index, self.start, self.voxel_id, points, reflectivity, offset_s, count],
             outputs=[self.centroid, self.reflectivity, self.offset_s, self.point_count, self.voxel_count],
             device=dev,
         )
-        return self._result(int(self.voxel_count.numpy()[0]) if read_count else -1, read_count)
 
     def _result(self, v: int, sliced: bool) -> VoxelResult:
         end = v if sliced else self.capacity

@@ -1,9 +1,11 @@
 """Preprocessing: reflectivity band, range gate, radius outliers, RANSAC ground, height gate.
 
-Everything per point runs in Warp kernels (kernels/preprocess.py). Host reads, by design small:
-the RANSAC scores ([iterations] ints) to pick the best hypothesis, the inlier moments (10 float64)
-for the least-squares refit (eigenvector of a 3x3 covariance on the host), and the kept count and
-removed counts at the end.
+Everything runs in Warp kernels (kernels/preprocess.py), the RANSAC too: hypotheses, scores, the
+best pick and the least-squares refit (smallest eigenvector of the inliers' 3x3 covariance, Jacobi
+in float64, one thread) never leave the device. `Preprocessor.enqueue` takes the point count as a
+device array and spans the capacity (capturable in a CUDA graph); `Preprocessor.run` is the plain
+path, which reads back the kept count, removed counts and the plane at the end.
+`fit_plane_from_moments` is the host (numpy) version of the refit, kept as a reference.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from liswarm.device import init_warp, resolve_device
 from liswarm.errors import InputError
 from liswarm.stages._arrays import head
 
-__all__ = ["PreprocessResult", "Preprocessor", "fit_plane_from_moments"]
+__all__ = ["PreprocessResult", "Preprocessor", "fit_plane_from_moments", "ground_from_state"]
 
 _REASONS = ("reflectivity", "range", "outlier", "ground", "below_height")
 
@@ -90,11 +92,13 @@ class Preprocessor:
         self.planes = wp.zeros(h, dtype=wp.vec4, device=dev)
         self.scores = wp.zeros(h + 1, dtype=wp.int32, device=dev)
         self.moments = wp.zeros(10, dtype=wp.float64, device=dev)
+        self.ground = wp.zeros(8, dtype=wp.float64, device=dev)  # plane state, see kernels GROUND_*
         self.removed = wp.zeros(len(_REASONS), dtype=wp.int32, device=dev)
         self.kept = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.point_count = wp.zeros(1, dtype=wp.int32, device=dev)  # `run`'s host count, on the device
+        self.frame = wp.zeros(1, dtype=wp.int32, device=dev)  # non-empty frames so far (RANSAC seed)
         self.grid = None
         self.capacity = 0
-        self._frame = 0
         self._allocate(max(int(capacity), 1))
 
     def _allocate(self, capacity: int):
@@ -109,89 +113,107 @@ class Preprocessor:
         if self.config.outlier_min_neighbors > 0:
             side = min(max(int(round((2.0 * capacity) ** (1 / 3))), 8), 128)
             self.grid = wp.HashGrid(side, side, side, device=dev)
-            self.grid.reserve(capacity)
+            self.grid.reserve(capacity)  # before any graph capture: build must not reallocate
+
+    def reserve(self, count: int) -> bool:
+        """Grows the buffers to hold ``count`` points (x1.5 at least); True if they were reallocated."""
+        if count <= self.capacity:
+            return False
+        self._allocate(max(int(count), int(self.capacity * 1.5) + 1))
+        return True
 
     def run(self, points, reflectivity, offset_s, count: int) -> PreprocessResult:
         """Filters the first ``count`` points (``wp.array`` vec3 / float32 / float32 on this device)."""
-        wp, k, dev, cfg = self.wp, self.kernels, self.device, self.config
         n = int(count)
-        if n > self.capacity:
-            self._allocate(max(n, int(self.capacity * 1.5) + 1))
-        self.removed.zero_()
+        self.reserve(n)
         if n == 0:
+            self.removed.zero_()
             empty = [head(a, 0) for a in (self.points_out, self.refl_out, self.offset_out)]
             return PreprocessResult(*empty, 0, None, 0, dict.fromkeys(_REASONS, 0))
-        pts, refl, offs = points[:n], reflectivity[:n], offset_s[:n]
-        keep, spare = self.keep, self.keep2
-        wp.launch(k.mark_valid_points, dim=n,
-                  inputs=[pts, refl, cfg.reflectivity_min, cfg.reflectivity_max, cfg.max_range_m],
-                  outputs=[keep, self.removed], device=dev)
-        if cfg.outlier_min_neighbors > 0:
-            self.grid.build(pts, cfg.outlier_radius_m)
-            wp.launch(k.mark_radius_outliers, dim=n,
-                      inputs=[self.grid.id, pts, keep, cfg.outlier_radius_m, cfg.outlier_min_neighbors],
-                      outputs=[spare, self.removed], device=dev)
-            keep, spare = spare, keep
-        plane, inliers = None, 0
-        if cfg.ground_enabled:
-            plane, inliers = self._fit_ground(pts, keep, n)
-            if plane is not None:
-                normal, d = plane
-                wp.launch(k.mark_ground_and_low_points, dim=n,
-                          inputs=[pts, keep, wp.vec4(*normal.astype(np.float32), np.float32(d)),
-                                  cfg.ground_distance_m, cfg.height_min_m],
-                          outputs=[spare, self.removed], device=dev)
-                keep, spare = spare, keep
-        wp.utils.array_scan(keep[:n], self.slot[:n], inclusive=False)
-        wp.launch(k.compact_points, dim=n, inputs=[keep, self.slot, pts, refl, offs, n],
-                  outputs=[self.points_out, self.refl_out, self.offset_out, self.kept], device=dev)
+        self.point_count.fill_(n)
+        self.launch(points, reflectivity, offset_s, self.point_count, n)
         kept = int(self.kept.numpy()[0])
         removed = dict(zip(_REASONS, (int(v) for v in self.removed.numpy())))
-        self._frame += 1
+        plane, inliers = ground_from_state(self.ground.numpy())
         out = [head(a, kept) for a in (self.points_out, self.refl_out, self.offset_out)]
         return PreprocessResult(*out, kept, plane, inliers, removed)
 
-    def _fit_ground(self, pts, keep, n: int):
-        """RANSAC on the device, refit on the host; returns ((normal, d), inliers) or (None, 0)."""
+    def enqueue(self, points, reflectivity, offset_s, count):
+        """`launch` over the whole capacity with the count on the device: no host read, one CUDA
+        graph for every frame size up to the capacity (call `reserve` first)."""
+        self.launch(points, reflectivity, offset_s, count, self.capacity)
+
+    def launch(self, points, reflectivity, offset_s, count, dim: int):
+        """Enqueues the whole stage with no host read and no allocation.
+
+        Kept points land in ``points_out``/``refl_out``/``offset_out`` (their number in ``kept``),
+        the removed counts in ``removed`` and the plane in ``ground`` (all device arrays).
+
+        Args:
+            points, reflectivity, offset_s: ``wp.array`` vec3 / float32 / float32, at least ``count`` rows.
+            count: ``wp.array(int32)`` [1], the frame's point count on the device.
+            dim: threads per point launch, count <= dim <= capacity (the capacity for a graph that
+                serves every frame size; the host count for the plain path).
+        """
+        wp, k, dev, cfg = self.wp, self.kernels, self.device, self.config
+        keep, spare = self.keep, self.keep2
+        self.removed.zero_()
+        wp.launch(k.mark_valid_points, dim=dim,
+                  inputs=[points, reflectivity, cfg.reflectivity_min, cfg.reflectivity_max, cfg.max_range_m, count],
+                  outputs=[keep, self.removed], device=dev)
+        if cfg.outlier_min_neighbors > 0:
+            # rows past the count are in the grid too but never kept, so never counted
+            self.grid.build(points[: min(dim, points.shape[0])], cfg.outlier_radius_m)
+            wp.launch(k.mark_radius_outliers, dim=dim,
+                      inputs=[self.grid.id, points, keep, cfg.outlier_radius_m, cfg.outlier_min_neighbors],
+                      outputs=[spare, self.removed], device=dev)
+            keep, spare = spare, keep
+        if cfg.ground_enabled:
+            self._fit_ground(points, keep, count, dim)
+            wp.launch(k.mark_ground_and_low_points, dim=dim,
+                      inputs=[points, keep, self.ground, cfg.ground_distance_m, cfg.height_min_m],
+                      outputs=[spare, self.removed], device=dev)
+            keep, spare = spare, keep
+        else:
+            self.ground.zero_()
+        wp.utils.array_scan(keep[:dim], self.slot[:dim], inclusive=False)
+        wp.launch(k.compact_points, dim=dim, inputs=[keep, self.slot, points, reflectivity, offset_s, count],
+                  outputs=[self.points_out, self.refl_out, self.offset_out, self.kept], device=dev)
+        wp.launch(k.advance_frame_counter, dim=1, inputs=[count], outputs=[self.frame], device=dev)
+
+    def _fit_ground(self, pts, keep, count, dim: int):
+        """RANSAC on the device: hypotheses, scores, best pick, two refits; the plane stays in ``ground``."""
         wp, k, dev, cfg = self.wp, self.kernels, self.device, self.config
         h = cfg.ground_iterations
         min_nz = math.cos(math.radians(cfg.ground_max_tilt_deg))
-        # a new seed per frame, reproducible from the config seed
-        seed = (cfg.seed * 1000003 + self._frame) % 2147483647
-        wp.launch(k.sample_plane_hypotheses, dim=h, inputs=[pts, keep, n, seed, min_nz, cfg.ground_max_depth_m],
+        # a new seed per frame (the device frame counter), reproducible from the config seed
+        seed_base = (cfg.seed * 1000003) % 2147483647
+        wp.launch(k.sample_plane_hypotheses, dim=h,
+                  inputs=[pts, keep, count, seed_base, self.frame, min_nz, cfg.ground_max_depth_m],
                   outputs=[self.planes], device=dev)
-        stride = max(1, -(-n // max(cfg.ground_sample_points, 1)))
-        sampled = -(-n // stride)
+        # stride = ceil(n / S) samples at most S points: chunks for min(S, dim) cover every count <= dim
+        sample = max(cfg.ground_sample_points, 1)
         chunk = 256
         self.scores.zero_()
-        wp.launch(k.count_plane_inliers, dim=(h, -(-sampled // chunk)),
-                  inputs=[pts, keep, self.planes, cfg.ground_distance_m, n, stride, chunk],
+        wp.launch(k.count_plane_inliers, dim=(h, -(-min(sample, dim) // chunk)),
+                  inputs=[pts, keep, self.planes, cfg.ground_distance_m, count, sample, chunk],
                   outputs=[self.scores], device=dev)
-        scores = self.scores.numpy()
-        kept_sampled = int(scores[h])
-        scores = scores[:h]
-        best = int(np.argmax(scores))
-        if scores[best] < max(cfg.ground_min_inlier_fraction * kept_sampled, 3):
-            return None, 0
-        plane = self.planes.numpy()[best].astype(np.float64)
-        normal, d = plane[:3], plane[3]
-        inliers = 0
+        wp.launch(k.pick_plane_hypothesis, dim=1,
+                  inputs=[self.planes, self.scores, count, cfg.ground_min_inlier_fraction],
+                  outputs=[self.ground], device=dev)
         for _ in range(2):  # refit on the inliers, twice: the second band is the refined plane's
-            origin = -d * normal  # the plane's point closest to the sensor
             self.moments.zero_()
-            wp.launch(k.accumulate_plane_inliers, dim=n,
-                      inputs=[pts, keep, wp.vec4(*normal.astype(np.float32), np.float32(d)), cfg.ground_distance_m,
-                              wp.vec3(*origin.astype(np.float32))],
-                      outputs=[self.moments], device=dev)
-            moments = self.moments.numpy()
-            fit = fit_plane_from_moments(moments, origin.astype(np.float32).astype(np.float64))
-            if fit is None:
-                return None, 0
-            normal, d = fit
-            if not 0.0 < d <= cfg.ground_max_depth_m:
-                return None, 0
-            inliers = int(moments[0])
-        return (normal, d), inliers
+            wp.launch(k.accumulate_plane_inliers, dim=dim,
+                      inputs=[pts, keep, self.ground, cfg.ground_distance_m], outputs=[self.moments], device=dev)
+            wp.launch(k.fit_ground_plane, dim=1, inputs=[self.moments, cfg.ground_max_depth_m],
+                      outputs=[self.ground], device=dev)
+
+
+def ground_from_state(state: np.ndarray):
+    """((normal [3] float64, d) or None, inliers) from the float64 [8] ground state read back."""
+    if state[4] == 0.0:
+        return None, 0
+    return (np.array(state[:3], dtype=np.float64), float(state[3])), int(state[5])
 
 
 def _validate(cfg: PreprocessConfig):

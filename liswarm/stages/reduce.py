@@ -1,4 +1,9 @@
-"""Per-cluster reductions on the device: one `ClusterTable` row per DBSCAN cluster."""
+"""Per-cluster reductions on the device: one `ClusterTable` row per DBSCAN cluster.
+
+`ClusterReducer.run` takes host counts (the plain path); `enqueue` takes the point and cluster
+counts as device arrays and spans the capacities (capturable in a CUDA graph). Both pack the rows
+into one float64 table, so the host gets the whole `ClusterTable` in one copy (`table`).
+"""
 
 from __future__ import annotations
 
@@ -9,7 +14,7 @@ import numpy as np
 from liswarm.device import init_warp, resolve_device
 from liswarm.errors import InputError
 
-__all__ = ["ClusterReducer", "ClusterTable"]
+__all__ = ["ClusterReducer", "ClusterTable", "table_from_rows"]
 
 
 @dataclass
@@ -70,6 +75,10 @@ class ClusterReducer:
         self.kernels = kernels
         self.device = resolve_device(device)
         self.capacity = 0
+        wp, dev = self.wp, self.device
+        # `run`'s host counts, on the device
+        self.point_count = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.cluster_count = wp.zeros(1, dtype=wp.int32, device=dev)
         self._allocate(max(int(capacity), 1))
 
     def _allocate(self, capacity: int):
@@ -96,6 +105,14 @@ class ClusterReducer:
             "time_mean": z(capacity, wp.float32),
             "covariance": z(capacity, wp.mat33),
         }
+        self.rows = z((capacity, self.kernels.ROW_WIDTH), wp.float64)
+
+    def reserve(self, cluster_count: int) -> bool:
+        """Grows the buffers to hold ``cluster_count`` clusters (x1.5 at least); True if reallocated."""
+        if cluster_count <= self.capacity:
+            return False
+        self._allocate(max(int(cluster_count), int(self.capacity * 1.5) + 1))
+        return True
 
     def run(self, points, reflectivity, offset_s, labels, count: int, cluster_count: int) -> ClusterTable:
         """Reduces the first ``count`` points by label.
@@ -108,31 +125,63 @@ class ClusterReducer:
             count: points to reduce; cluster_count: number of clusters.
 
         Returns:
-            The `ClusterTable` (host copies made here, one device-to-host copy per column).
+            The `ClusterTable` (host copy made here: one device-to-host copy of the packed rows).
         """
-        wp, k, dev = self.wp, self.kernels, self.device
         if cluster_count < 0 or count < 0:
             raise InputError(f"reduce: negative count {count} / cluster_count {cluster_count}")
         if cluster_count == 0:
             return ClusterTable.empty()
-        if cluster_count > self.capacity:
-            self._allocate(max(cluster_count, int(self.capacity * 1.5) + 1))
-        a, o, c, n = self.acc, self.out, cluster_count, count
+        self.reserve(cluster_count)
+        self.point_count.fill_(count)
+        self.cluster_count.fill_(cluster_count)
+        self.launch(points, reflectivity, offset_s, labels, self.point_count, self.cluster_count, count)
+        return self.table(cluster_count)
+
+    def enqueue(self, points, reflectivity, offset_s, labels, count, cluster_count, *, dim: int):
+        """`launch` with both counts on the device: no host read, one CUDA graph for every frame.
+
+        Clusters past the capacity are skipped (the caller compares ``cluster_count`` with
+        ``capacity`` after the work, grows and enqueues again: never truncated silently).
+        """
+        self.launch(points, reflectivity, offset_s, labels, count, cluster_count, dim)
+
+    def launch(self, points, reflectivity, offset_s, labels, count, cluster_count, dim: int):
+        """Enqueues the reductions with no host read and no allocation.
+
+        Args:
+            points, reflectivity, offset_s, labels: ``wp.array`` vec3 / float32 / float32 / int32.
+            count: ``wp.array(int32)`` [1] points on the device; cluster_count: the same for clusters.
+            dim: threads per point launch, count <= dim (cluster launches span the capacity).
+        """
+        wp, k, dev = self.wp, self.kernels, self.device
+        a, o, c = self.acc, self.out, self.capacity
         acc = [a[name] for name in ("count", "sum", "bbox_min", "bbox_max", "refl_count", "refl_sum",
                                     "refl_max", "time_first", "time_last", "time_sum")]
-        wp.launch(k.init_cluster_accumulators, dim=c, outputs=[*acc, a["cov"]], device=dev)
-        if n > 0:
-            data = [points[:n], reflectivity[:n], offset_s[:n], labels[:n]]
-            wp.launch(k.accumulate_cluster_sums, dim=n, inputs=data, outputs=acc, device=dev)
-            wp.launch(k.accumulate_cluster_covariance, dim=n, inputs=[points[:n], labels[:n], a["count"], a["sum"]],
+        wp.launch(k.init_cluster_accumulators, dim=c, inputs=[cluster_count], outputs=[*acc, a["cov"]], device=dev)
+        if dim > 0:
+            wp.launch(k.accumulate_cluster_sums, dim=dim, inputs=[points, reflectivity, offset_s, labels, count],
+                      outputs=acc, device=dev)
+            wp.launch(k.accumulate_cluster_covariance, dim=dim, inputs=[points, labels, count, a["count"], a["sum"]],
                       outputs=[a["cov"]], device=dev)
         wp.launch(
             k.finish_cluster_table,
             dim=c,
-            inputs=[a["count"], a["sum"], a["refl_count"], a["refl_sum"], a["time_sum"], a["cov"]],
-            outputs=[o["centroid"], o["range"], o["refl_mean"], a["refl_max"], o["time_mean"], o["covariance"]],
+            inputs=[cluster_count, a["count"], a["bbox_min"], a["bbox_max"], a["time_first"], a["time_last"],
+                    a["sum"], a["refl_count"], a["refl_sum"], a["time_sum"], a["cov"]],
+            outputs=[o["centroid"], o["range"], o["refl_mean"], a["refl_max"], o["time_mean"], o["covariance"],
+                     self.rows],
             device=dev,
         )
+
+    def table(self, cluster_count: int) -> ClusterTable:
+        """The `ClusterTable` of the last launch's first ``cluster_count`` rows (<= capacity):
+        one device-to-host copy."""
+        c = int(cluster_count)
+        if c == 0:
+            return ClusterTable.empty()
+        if c > self.capacity:
+            raise InputError(f"reduce: cluster_count {c} above the capacity {self.capacity} (reserve first)")
+        a, o = self.acc, self.out
         device_arrays = {
             "count": a["count"][:c], "centroid": o["centroid"][:c], "bbox_min": a["bbox_min"][:c],
             "bbox_max": a["bbox_max"][:c], "reflectivity_mean": o["refl_mean"][:c],
@@ -140,5 +189,16 @@ class ClusterReducer:
             "offset_first_s": a["time_first"][:c], "offset_last_s": a["time_last"][:c],
             "offset_mean_s": o["time_mean"][:c],
         }
-        host = {name: arr.numpy().copy() for name, arr in device_arrays.items()}
-        return ClusterTable(**host, cluster_count=c, device_arrays=device_arrays)
+        return table_from_rows(self.rows[:c].numpy(), device_arrays)
+
+
+def table_from_rows(rows: np.ndarray, device_arrays: dict | None = None) -> ClusterTable:
+    """A `ClusterTable` from packed float64 rows [C, 25] (layout: kernels/reduce.py ROW_WIDTH)."""
+    f = lambda lo, hi: rows[:, lo:hi].astype(np.float32)  # noqa: E731 - exact: the values are float32
+    return ClusterTable(
+        count=rows[:, 0].astype(np.int32), centroid=f(1, 4), bbox_min=f(4, 7), bbox_max=f(7, 10),
+        reflectivity_mean=rows[:, 10].astype(np.float32), reflectivity_max=rows[:, 11].astype(np.float32),
+        covariance=f(12, 21).reshape(-1, 3, 3), range_m=rows[:, 21].astype(np.float32),
+        offset_first_s=rows[:, 22].astype(np.float32), offset_last_s=rows[:, 23].astype(np.float32),
+        offset_mean_s=rows[:, 24].astype(np.float32), cluster_count=len(rows), device_arrays=device_arrays or {},
+    )

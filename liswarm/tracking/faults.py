@@ -9,10 +9,12 @@ once per track. Every test is a vectorised condition over all tracks that must h
   motion, then accelerating down from an onset in the last ``fall_window_s``" finds at least
   ``fall_accel_mps2`` at ``fall_sigma`` standard errors, while the track sinks.
 - drift: with a plan, off its planned slot by ``drift_m`` (or by ``drift_early_m`` while moving off
-  it at ``drift_speed_mps``); without, off its own steady motion by ``drift_m`` more than its
-  neighbours are off theirs (so a formation change, which moves neighbours alike, is not a drift).
-- freeze: with a plan, slower than ``freeze_ratio`` of its slot's moving plan; without, stopped for
-  ``freeze_s`` while its neighbours move (a lone track: stopped after moving).
+  it at ``drift_speed_mps`` under its own power); without, moved ``drift_m`` further than its
+  neighbours within ``drift_window_s`` while those moved alike (a formation holding or moving as
+  one; during a morph, where neighbours part ways, a drift cannot be told from the choreography).
+- freeze: with a plan, slower than ``freeze_ratio`` of its slot's moving plan and ``freeze_lag_m``
+  behind it; without, stopped (speed over the last second) for ``freeze_s`` while its neighbours
+  move (a lone track: stopped after moving).
 - vanish: a confirmed track missed ``vanish_frames`` frames (or deleted) while most of its
   neighbours are still seen, so the region is in view.
 - split: a new track born within ``split_radius_m`` of a confirmed one that then moves
@@ -330,14 +332,15 @@ class FaultDetector:
         tied = (self._plan_slot[rows] >= 0)[:, None]
         E = np.where(tied, self._meas_z[rows] - plan, self._meas_z[rows])
         valid = np.isfinite(T) & np.isfinite(E) & (T >= t - cfg.fall_window_s - 1.0)
+        with np.errstate(all="ignore"), _quiet():
+            latest = np.nanmax(np.where(valid, T, np.nan), axis=1)  # the newest detection [s]
         T, E = np.where(valid, T, 0.0), np.where(valid, E, 0.0)
         w = valid.astype(np.float64)
         best_a = np.full(len(rows), np.nan)
         best_z = np.full(len(rows), -np.inf)
         step = 0.05
         for k in range(1, int(round(cfg.fall_window_s / step)) + 1):
-            tau = t + 0.1 - k * step
-            u = T - tau
+            u = T - (latest - k * step)[:, None]  # onsets on a 50 ms grid before the newest detection
             h = -0.5 * np.maximum(u, 0.0) ** 2
             A = np.stack([np.ones_like(u), u, h], axis=-1) * w[..., None]  # [n, W, 3]
             N = np.einsum("nwi,nwj->nij", A, A)
@@ -349,7 +352,7 @@ class FaultDetector:
                 continue
             N[~ok] = np.eye(3)
             sol = np.linalg.solve(N, y[..., None])[..., 0]
-            resid = (E - np.einsum("nwi,ni->nw", A / np.maximum(w, 1e-12)[..., None] * w[..., None], sol)) * w
+            resid = E - np.einsum("nwi,ni->nw", A, sol)  # zero at the invalid samples (A, E zeroed)
             dof = np.maximum(w.sum(1) - 3, 1)
             # a short window can fit its noise too well: never trust less than the known detection noise
             sigma = np.maximum(np.sqrt((resid**2).sum(1) / dof), cfg.noise_m)
@@ -359,15 +362,6 @@ class FaultDetector:
             best_z = np.where(better, z, best_z)
             best_a = np.where(better, sol[:, 2], best_a)
         return best_a, np.where(np.isfinite(best_z), best_z, np.nan)
-
-    def _plan_at(self, times, slots):
-        """Planned positions of ``slots`` at per-row ``times`` (NaN where time is NaN)."""
-        out = np.full((len(slots), 3), np.nan)
-        ok = np.isfinite(times)
-        for time in np.unique(times[ok]):
-            sel = ok & (times == time)
-            out[sel] = np.asarray(self.plan.positions(float(time)))[slots[sel]]
-        return out
 
     def _drift(self, a, rows, t, plan_pos, plan_vel):
         cfg = self.config

@@ -1,0 +1,39 @@
+"""Warp kernels of the detection frame (wrapper: liswarm/stages/detect.py).
+
+One frame's counts and ground plane gathered into one small float64 array, so the host reads
+them with one copy after the frame's device work (a captured graph) has run.
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+# slots of the frame summary (float64 [SUMMARY_WIDTH])
+SUMMARY_INPUT = 0  # points in the frame
+SUMMARY_KEPT = 1  # points after preprocessing
+SUMMARY_CLUSTERED = 2  # points clustered (voxels, or the kept points without downsampling)
+SUMMARY_CLUSTERS = 3  # DBSCAN clusters
+SUMMARY_REMOVED = 4  # 4..8 removed per reason (preprocess order)
+SUMMARY_GROUND = 9  # 9..16 the preprocessor's ground state (normal, d, valid, inliers, ...)
+SUMMARY_WIDTH = 17
+
+
+@wp.kernel
+def write_detection_summary(
+    input_count: wp.array(dtype=wp.int32),  # [1]
+    kept_count: wp.array(dtype=wp.int32),  # [1]
+    clustered_count: wp.array(dtype=wp.int32),  # [1]
+    cluster_count: wp.array(dtype=wp.int32),  # [1]
+    removed: wp.array(dtype=wp.int32),  # [5]
+    ground: wp.array(dtype=wp.float64),  # [8]
+    # outputs
+    summary_out: wp.array(dtype=wp.float64),  # [SUMMARY_WIDTH]
+):
+    summary_out[SUMMARY_INPUT] = wp.float64(input_count[0])
+    summary_out[SUMMARY_KEPT] = wp.float64(kept_count[0])
+    summary_out[SUMMARY_CLUSTERED] = wp.float64(clustered_count[0])
+    summary_out[SUMMARY_CLUSTERS] = wp.float64(cluster_count[0])
+    for k in range(5):
+        summary_out[SUMMARY_REMOVED + k] = wp.float64(removed[k])
+    for k in range(8):
+        summary_out[SUMMARY_GROUND + k] = ground[k]
