@@ -9,6 +9,15 @@ CUDA graph of `DBSCAN.enqueue` with the count on the device (``--graph``).
 
     python benchmarks/bench_cluster.py --device cpu --drones 150,500,2000 --json out.json
     python benchmarks/bench_cluster.py --device cuda:0 --drones 150,500,10000,15000 --graph --json out.json
+
+``--detector-graph`` times a whole `Detector` frame instead (preprocess, downsample, cluster,
+reduce) on a simulated-like cloud (ground disc below the sensor, clutter, the drone lattice):
+the plain path `Detector.detect` (host counts after each stage) against the capturable path run
+directly (`detect_enqueued`) and as a captured graph replayed (`wp.ScopedCapture`; on the CPU Warp
+replays its recorded launches in C++). Every path includes the upload of the frame (from pinned
+host memory on CUDA) and the read-back of the cluster rows; labels and tables are compared.
+
+    python benchmarks/bench_cluster.py --device cuda:0 --detector-graph --drones 150,500,5000,15000 --json det.json
 """
 
 from __future__ import annotations
@@ -77,6 +86,96 @@ def time_ours(points, eps, min_points, device, repeats, graph, kernel_timing=Fal
     return result, result_labels
 
 
+def make_frame(drones: int, per_drone: int, spacing: float, spread: float, ground_points: int, seed: int = 0):
+    """A simulated-like `Frame`: the drone lattice, a noisy ground disc 1.8 m below the sensor and
+    some clutter (trees, poles) standing on it, shuffled, with reflectivity and point times."""
+    from liswarm.frame import Frame
+
+    rng = np.random.default_rng(seed + 1)
+    drones_xyz = make_swarm(drones, per_drone, spacing, spread, seed)
+    r = 80.0 * np.sqrt(rng.random(ground_points))
+    a = rng.uniform(0, 2 * np.pi, ground_points)
+    ground = np.column_stack([r * np.cos(a), r * np.sin(a), rng.normal(-1.8, 0.02, ground_points)])
+    clutter = rng.uniform([-60, -60, -1.8], [60, 60, 3.0], (ground_points // 20, 3))
+    pts = np.concatenate([drones_xyz, ground, clutter]).astype(np.float32)
+    pts = pts[rng.permutation(len(pts))]
+    n = len(pts)
+    return Frame.from_arrays(pts, reflectivity=rng.uniform(5, 200, n), offset_s=rng.uniform(0, 0.1, n))
+
+
+def time_detector(frame, eps, min_points, device, repeats):
+    """Plain `Detector.detect` vs the capturable path (direct and as a replayed graph), one frame."""
+    import warp as wp
+
+    from liswarm.config import Config
+    from liswarm.device import init_warp
+    from liswarm.stages.detect import Detector
+
+    init_warp()
+    cfg = Config()
+    cfg.cluster.eps_m, cfg.cluster.min_points = eps, min_points
+    n = frame.point_count
+    # default capacities: the warm-up frame grows each stage to what it needs (the later stages
+    # to the kept / voxel / cluster counts, smaller than the input's)
+    plain = Detector(cfg, device=device)
+    capt = Detector(cfg, device=device)
+
+    def timed(fn):
+        fn()  # warm-up: compile, grow
+        times = []
+        for _ in range(repeats):
+            wp.synchronize_device(device)
+            t = time.perf_counter()
+            out = fn()
+            times.append((time.perf_counter() - t) * 1e3)
+        return statistics.median(times), out
+
+    plain_ms, ref = timed(lambda: plain.detect(frame))
+    direct_ms, direct = timed(lambda: capt.detect_enqueued(frame))
+    # the frame in (pinned, on CUDA) host memory, as the runtime's ring slot holds it
+    pinned = device.startswith("cuda")
+    host = dict(device="cpu", pinned=pinned)
+    h_pts = wp.array(frame.points, dtype=wp.vec3, **host)
+    h_refl = wp.array(frame.reflectivity, dtype=wp.float32, **host)
+    h_offs = wp.array(frame.offset_s, dtype=wp.float32, **host)
+    h_count = wp.array([n], dtype=wp.int32, **host)
+    capt.reserve(n)
+    with wp.ScopedCapture(device=device) as capture:
+        capt.enqueue(capt.points_in, capt.refl_in, capt.offset_in, capt.count_in)
+
+    def replay():
+        wp.copy(capt.points_in, h_pts, count=n)
+        wp.copy(capt.refl_in, h_refl, count=n)
+        wp.copy(capt.offset_in, h_offs, count=n)
+        wp.copy(capt.count_in, h_count)
+        wp.capture_launch(capture.graph)
+        return capt.collect(frame)
+
+    graph_ms, _ = timed(replay)
+    # compare the paths on the same RANSAC seed (the per-frame seed follows a device frame counter)
+    for det in (plain, capt):
+        det.preprocess.frame.zero_()
+    ref = plain.detect(frame)
+    graphed = replay()
+    capt.preprocess.frame.zero_()
+    direct = capt.detect_enqueued(frame)
+    equal = all(
+        np.array_equal(ref.labels, other.labels)
+        and np.array_equal(ref.clusters.count, other.clusters.count)
+        and np.allclose(ref.clusters.centroid, other.clusters.centroid, rtol=1e-6, atol=1e-6)
+        for other in (direct, graphed)
+    )
+    return {
+        "clusters": ref.clusters.cluster_count,
+        "clustered_points": ref.report["downsampled_points"],
+        "plain_ms": plain_ms,
+        "enqueue_ms": direct_ms,
+        "graph_ms": graph_ms,
+        "speedup_graph_vs_plain": plain_ms / graph_ms,
+        "paths_equal": bool(equal),
+    }
+
+
 def time_sklearn(points, eps, min_points):
     from sklearn.cluster import DBSCAN
 
@@ -112,9 +211,24 @@ def main(argv=None):
     ap.add_argument("--baseline-max-points", type=int, default=2_000_000,
                     help="skip scikit-learn / Open3D above this many points")
     ap.add_argument("--json", default="", help="write the rows here")
+    ap.add_argument("--detector-graph", action="store_true",
+                    help="time a whole Detector frame: plain path vs the captured graph replayed")
+    ap.add_argument("--ground-points", type=int, default=-1,
+                    help="ground points of a --detector-graph frame (default: as many as drone points)")
     args = ap.parse_args(argv)
 
     rows = []
+    if args.detector_graph:
+        for drones in [int(x) for x in args.drones.split(",") if x]:
+            ground = args.ground_points if args.ground_points >= 0 else drones * args.points_per_drone
+            frame = make_frame(drones, args.points_per_drone, args.spacing, args.spread, ground)
+            row = {"drones": drones, "points": frame.point_count,
+                   **time_detector(frame, args.eps, args.min_points, args.device, args.repeats)}
+            rows.append(row)
+            _print_row(row, header=len(rows) == 1, cols=_DETECTOR_COLS)
+        _write_json(args, rows)
+        return
+
     for drones in [int(x) for x in args.drones.split(",") if x]:
         points = make_swarm(drones, args.points_per_drone, args.spacing, args.spread)
         n = len(points)
@@ -130,7 +244,10 @@ def main(argv=None):
                 row["open3d_ms"], row["equal_open3d"] = o3d_ms, bool((labels == o3d).all())
         rows.append(row)
         _print_row(row, header=len(rows) == 1)
+    _write_json(args, rows)
 
+
+def _write_json(args, rows):
     if args.json:
         import warp as wp
 
@@ -146,9 +263,13 @@ def main(argv=None):
             json.dump({"meta": meta, "rows": rows}, f, indent=2)
 
 
-def _print_row(row, header):
-    cols = ["drones", "points", "clusters", "ours_ms", "ours_graph_ms", "sklearn_ms", "open3d_ms",
-            "speedup_vs_sklearn", "equal_sklearn", "equal_open3d"]
+_DETECTOR_COLS = ["drones", "points", "clustered_points", "clusters", "plain_ms", "enqueue_ms", "graph_ms",
+                  "speedup_graph_vs_plain", "paths_equal"]
+
+
+def _print_row(row, header, cols=None):
+    cols = cols or ["drones", "points", "clusters", "ours_ms", "ours_graph_ms", "sklearn_ms", "open3d_ms",
+                    "speedup_vs_sklearn", "equal_sklearn", "equal_open3d"]
     if header:
         print(" ".join(f"{c:>18}" for c in cols))
 

@@ -30,7 +30,7 @@ def run_sim(sim, *, device, config=None):
         result = pipeline.step(frame)
         ms.append((time.perf_counter() - t0) * 1e3)
         for t in result.tracks:
-            if t.state == "confirmed" and t.label != "bird":
+            if t.state in ("confirmed", "lost") and t.label != "bird":
                 rows.append((frame.index, t.track_id, *t.position))
         events += result.faults
     return np.array(rows, float).reshape(-1, 5), events, np.array(ms), sim.truth

@@ -37,3 +37,15 @@ def write_detection_summary(
         summary_out[SUMMARY_REMOVED + k] = wp.float64(removed[k])
     for k in range(8):
         summary_out[SUMMARY_GROUND + k] = ground[k]
+
+
+@wp.kernel
+def clamp_count(
+    count: wp.array(dtype=wp.int32),  # [1] rows a stage is handed
+    capacity: int,  # rows the stage's buffers hold
+    # outputs
+    count_out: wp.array(dtype=wp.int32),  # [1] min(count, capacity): what the stage works on
+):
+    # a stage never reads or writes past its buffers; the wrapper compares the true count (in the
+    # summary) with the capacity after the frame, grows and runs the stage again: never truncated
+    count_out[0] = wp.min(count[0], capacity)

@@ -211,34 +211,63 @@ def accumulate_plane_inliers(
     keep: wp.array(dtype=wp.int32),
     ground: wp.array(dtype=wp.float64),  # [8] ground state: the current plane
     distance: float,  # inlier band [m]
+    count: wp.array(dtype=wp.int32),  # [1] points in the frame
+    threads: int,  # threads launched; thread t sums points t, t + threads, ... (coalesced reads)
+    chunk: int,  # points per thread: threads * chunk >= the rows launched for
     # outputs
     moments_out: wp.array(dtype=wp.float64),  # [10] count, sum xyz, sum of outer products xx xy xz yy yz zz
 ):
-    i = wp.tid()
+    # the ground is most of a frame: sums in registers first, then 10 atomics per thread, not per
+    # point (all on the same 10 addresses)
+    t = wp.tid()
     if ground[GROUND_VALID] == wp.float64(0.0):
         return
-    if keep[i] == 0:
-        return
-    p = points[i]
+    n = count[0]
     plane = _ground_plane32(ground)
     nrm = wp.vec3(plane[0], plane[1], plane[2])
-    if wp.abs(wp.dot(nrm, p) + plane[3]) > distance:
-        return
     # centred on a point of the plane: the sums keep float64 precision far from the sensor
     origin = _ground_origin32(ground)
-    x = wp.float64(p[0] - origin[0])
-    y = wp.float64(p[1] - origin[1])
-    z = wp.float64(p[2] - origin[2])
-    wp.atomic_add(moments_out, 0, wp.float64(1.0))
-    wp.atomic_add(moments_out, 1, x)
-    wp.atomic_add(moments_out, 2, y)
-    wp.atomic_add(moments_out, 3, z)
-    wp.atomic_add(moments_out, 4, x * x)
-    wp.atomic_add(moments_out, 5, x * y)
-    wp.atomic_add(moments_out, 6, x * z)
-    wp.atomic_add(moments_out, 7, y * y)
-    wp.atomic_add(moments_out, 8, y * z)
-    wp.atomic_add(moments_out, 9, z * z)
+    zero = wp.float64(0.0)
+    c = zero
+    sx = zero
+    sy = zero
+    sz = zero
+    sxx = zero
+    sxy = zero
+    sxz = zero
+    syy = zero
+    syz = zero
+    szz = zero
+    for k in range(chunk):
+        i = t + k * threads
+        if i < n:
+            if keep[i] != 0:
+                p = points[i]
+                if wp.abs(wp.dot(nrm, p) + plane[3]) <= distance:
+                    x = wp.float64(p[0] - origin[0])
+                    y = wp.float64(p[1] - origin[1])
+                    z = wp.float64(p[2] - origin[2])
+                    c += wp.float64(1.0)
+                    sx += x
+                    sy += y
+                    sz += z
+                    sxx += x * x
+                    sxy += x * y
+                    sxz += x * z
+                    syy += y * y
+                    syz += y * z
+                    szz += z * z
+    if c > zero:
+        wp.atomic_add(moments_out, 0, c)
+        wp.atomic_add(moments_out, 1, sx)
+        wp.atomic_add(moments_out, 2, sy)
+        wp.atomic_add(moments_out, 3, sz)
+        wp.atomic_add(moments_out, 4, sxx)
+        wp.atomic_add(moments_out, 5, sxy)
+        wp.atomic_add(moments_out, 6, sxz)
+        wp.atomic_add(moments_out, 7, syy)
+        wp.atomic_add(moments_out, 8, syz)
+        wp.atomic_add(moments_out, 9, szz)
 
 
 @wp.func
@@ -253,7 +282,7 @@ def _jacobi_rotation(p: int, q: int, c: wp.float64, s: wp.float64):
 
 
 @wp.func
-def smallest_eigenvector(a: wp.mat33d):
+def _smallest_eigenvector(a: wp.mat33d):
     """Unit eigenvector of the smallest eigenvalue of a symmetric 3x3 matrix (cyclic Jacobi)."""
     v = wp.identity(n=3, dtype=wp.float64)
     zero = wp.float64(0.0)
@@ -318,7 +347,7 @@ def fit_ground_plane(
     yy = moments[7] * inv - mean[1] * mean[1]
     yz = moments[8] * inv - mean[1] * mean[2]
     zz = moments[9] * inv - mean[2] * mean[2]
-    normal = smallest_eigenvector(wp.mat33d(xx, xy, xz, xy, yy, yz, xz, yz, zz))
+    normal = _smallest_eigenvector(wp.mat33d(xx, xy, xz, xy, yy, yz, xz, yz, zz))
     if normal[2] < wp.float64(0.0):
         normal = -normal
     d = -wp.dot(normal, mean + origin)

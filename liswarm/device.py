@@ -20,7 +20,10 @@ def init_warp():
     import warp as wp
 
     if not _warp_ready:
-        wp.config.quiet = True
+        if hasattr(wp, "LOG_WARNING"):  # Warp >= 1.19 replaced `quiet` by log levels
+            wp.config.log_level = wp.LOG_WARNING
+        else:
+            wp.config.quiet = True
         _init_filtering_native_stderr(wp)
         _warp_ready = True
     return wp

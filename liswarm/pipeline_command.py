@@ -97,9 +97,9 @@ def print_summary(summary: dict, out: Path) -> None:
     metrics = summary.get("metrics")
     if metrics:
         table.add_row("MOTA / IDF1 / HOTA", f"{metrics['mota']:.4f} / {metrics['idf1']:.4f} / {metrics.get('hota', float('nan')):.4f}")
-        table.add_row("MOTP [m] / ID switches", f"{metrics['motp']:.3f} / {metrics['id_switches']}")
+        table.add_row("MOTP \\[m] / ID switches", f"{metrics['motp']:.3f} / {metrics['id_switches']}")
     for name, stat in summary["timings"].items():
-        table.add_row(f"{name} [ms] median / p95", f"{stat['median_ms']:.2f} / {stat['p95_ms']:.2f}")
+        table.add_row(f"{name} \\[ms] median / p95", f"{stat['median_ms']:.2f} / {stat['p95_ms']:.2f}")
     table.add_row("device", summary["device"])
     table.add_row("outputs", str(out))
     Console().print(table)

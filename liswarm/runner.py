@@ -46,8 +46,8 @@ def _stage_stats(samples: dict[str, list[float]]) -> dict:
 
 
 def _reported_tracks(tracks) -> list:
-    """Tracks that go to tracks.csv: confirmed and updated (or coasting) this frame."""
-    return [t for t in tracks if t.state == "confirmed"]
+    """Tracks that go to tracks.csv: confirmed ones, hit this frame or coasting ("lost")."""
+    return [t for t in tracks if t.state in ("confirmed", "lost")]
 
 
 def run_pipeline(

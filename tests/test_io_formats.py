@@ -3,6 +3,8 @@ result tables."""
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 import pytest
 
@@ -88,6 +90,13 @@ def test_las_truncated_and_junk(tmp_path, rng):
     junk.write_bytes(b"LASF" + bytes(500))
     with pytest.raises(InputError):
         list(read_frames(junk))
+    # header counts that would make laspy read far past the end: refused before laspy sees them
+    for at, value, fmt, word in [(100, 0xFFFFFFFF, "<I", "VLRs"), (96, 10**9, "<I", "past the end"),
+                                 (94, 0xFFFF, "<H", "header size"), (24, 7, "<B", "version")]:
+        bad = tmp_path / f"h{at}.las"
+        bad.write_bytes(raw[:at] + struct.pack(fmt, value) + raw[at + struct.calcsize(fmt):])
+        with pytest.raises(InputError, match=word):
+            list(read_frames(bad))
 
 
 @pytest.mark.parametrize("text", [False, True])

@@ -109,3 +109,19 @@ def test_a_missed_frame_does_not_break_the_chain(device, rng):
         out = acc.update(frame, 0.1 * f)
     assert out.frames.tolist() == [4] and out.point_total.tolist() == [12]
     np.testing.assert_allclose(out.velocity[0], [0, 2.0, 0], atol=0.6)
+
+
+def test_motion_compensation_within_a_frame(device):
+    # the sensor fires each beam at its own time: a 20 m/s drone smears 2 m within one frame
+    rng = np.random.default_rng(3)
+    spreads = {}
+    for mc in (False, True):
+        acc = Accumulator(AccumulateConfig(range_edges_m=(), frames=(1,), motion_compensation=mc), device=device)
+        for f in range(6):
+            offsets = rng.uniform(0, 0.1, 40).astype(np.float32)
+            pts = np.c_[np.full(40, 90.0), 20.0 * (0.1 * f + offsets), np.full(40, 15.0)] + rng.normal(0, 0.03, (40, 3))
+            out = acc.update((None, pts.astype(np.float32), np.full(40, 30, np.float32), offsets, np.zeros(40, np.int32)), 0.1 * f)
+        p = out.numpy_points()[0, : out.counts[0], :3]
+        spreads[mc] = p[:, 1].std()
+    assert spreads[False] > 0.5  # uniform over 2 m
+    assert spreads[True] < 0.1

@@ -38,10 +38,15 @@ class _Recorder:
     def __getattr__(self, name):
         return getattr(self._detector, name)
 
-    def detect(self, frame):
-        result = self._detector.detect(frame)
+    def _keep(self, frame, result):
         self.labels.append((frame.index, np.array(result.labels, copy=True)))
         return result
+
+    def detect(self, frame):  # the plain path
+        return self._keep(frame, self._detector.detect(frame))
+
+    def collect(self, frame):  # the captured path: after the graph's replay
+        return self._keep(frame, self._detector.collect(frame))
 
 
 class _DetectPipeline:
@@ -113,7 +118,9 @@ def test_streamed_equals_step_on_simulated_show():
     for (ia, la), (ib, lb) in zip(rec_plain.labels, rec_streamed.labels):
         assert ia == ib
         np.testing.assert_array_equal(la, lb)
-    assert runner.stats.frames == len(frames) and runner.stats.mode == "plain"
+    assert runner.stats.frames == len(frames)
+    assert runner.stats.mode == "captured" and runner.stats.graph_replays == len(frames)
+    assert 1 <= runner.stats.graph_captures < len(frames)
 
 
 def test_frames_in_order_none_dropped_with_growth_and_slow_source():

@@ -90,6 +90,14 @@ def test_component_assignment_equals_global_linear_sum_assignment(rng):
         assert len(got_r) == ok.sum()  # same number of gated pairs
         assert len(set(got_r)) == len(got_r) and len(set(got_c)) == len(got_c)
         np.testing.assert_allclose(dense[got_r, got_c].sum(), dense[ref_r[ok], ref_c[ok]].sum())
+        # max-weight mode: weights threshold - cost, unpaired ends free (LSA with 0 for non-edges)
+        thr = 6.0
+        got_r, got_c = assign_components(rows, cols, dense[rows, cols], n, m, threshold=thr)
+        weight = np.where(np.isfinite(dense) & (dense < thr), dense - thr, 0.0)
+        ref_r, ref_c = linear_sum_assignment(weight)
+        assert np.all(dense[got_r, got_c] < thr)
+        assert len(set(got_r)) == len(got_r) and len(set(got_c)) == len(got_c)
+        np.testing.assert_allclose((dense[got_r, got_c] - thr).sum(), weight[ref_r, ref_c].sum())
 
 
 def test_crossing_targets_keep_their_ids(rng):

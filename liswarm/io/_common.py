@@ -106,7 +106,8 @@ def make_frame(points, reflectivity=None, offset_s=None, *, time_s: float, index
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] != 3 or pts.dtype.kind not in "fiu":
         raise InputError(f"{source}: points: expected numeric shape [N, 3], got {pts.dtype} {list(pts.shape)}")
-    pts = pts.astype(np.float32, copy=False)
+    # contiguous first: every check below then runs over packed rows, not a file's strided records
+    pts = np.ascontiguousarray(pts, dtype=np.float32)
     n = pts.shape[0]
     refl = (np.full(n, np.nan, np.float32) if reflectivity is None
             else np.asarray(reflectivity).astype(np.float32, copy=False))

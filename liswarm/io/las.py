@@ -9,6 +9,7 @@ into frames of ``frame_period_s`` by time; without it the file is one frame.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -23,8 +24,37 @@ __all__ = ["load_las", "read_las", "write_las"]
 _CHUNK = 1 << 20
 
 
+def _check_header(path: Path) -> None:
+    """Checks the LAS header counts laspy would trust (it loops over a claimed VLR count even past
+    the end of the file, which a damaged header turns into a near-endless read)."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(375)
+    except OSError as err:
+        raise bad(path, "", f"cannot read: {err.strerror}") from None
+    if len(head) < 227 or head[:4] != b"LASF":
+        raise bad(path, "byte 0", "not a LAS/LAZ file (no 'LASF' signature or header shorter than 227 bytes)")
+    major, minor = head[24], head[25]
+    header_size, point_offset, vlr_count = struct.unpack_from("<HII", head, 94)
+    if major != 1 or minor > 4:
+        raise bad(path, "byte 24", f"unsupported LAS version {major}.{minor} (readable: 1.0-1.4)")
+    if not 227 <= header_size <= min(point_offset, size):
+        raise bad(path, "byte 94", f"header size {header_size} outside 227..{min(point_offset, size)}")
+    if point_offset > size:
+        raise bad(path, "byte 96", f"offset to point data {point_offset} points past the end ({size} bytes)")
+    if vlr_count * 54 > point_offset - header_size:  # a VLR header alone is 54 bytes
+        raise bad(path, "byte 100", f"{vlr_count} VLRs cannot fit in the {point_offset - header_size} bytes "
+                                    "before the point data")
+    if minor >= 4 and len(head) >= 247:
+        evlr_start, evlr_count = struct.unpack_from("<QI", head, 235)
+        if evlr_count and evlr_start + evlr_count * 60 > size:  # an EVLR header is 60 bytes
+            raise bad(path, "byte 235", f"{evlr_count} EVLRs from byte {evlr_start} run past the end ({size} bytes)")
+
+
 def _open(path: Path):
     laspy = optional_import("laspy", "LAS/LAZ")
+    _check_header(path)
     try:
         return laspy.open(str(path))
     except Exception as err:  # laspy raises LaspyException, ValueError, struct errors for bad headers

@@ -178,7 +178,7 @@ def build_dataset(
                 frame = downsample(frame)
             lab, owner = _frame_clusters(frame, segment, eps, np.arange(len(targets)))
             for k, acc in accs.items():
-                out = acc.update((frame.points, frame.reflectivity, lab), frame.time_s)
+                out = acc.update((None, frame.points, frame.reflectivity, frame.offset_s, lab), frame.time_s)
                 if f + 1 < k or len(out) == 0:
                     continue
                 keep = (owner >= 0) & (owner < len(targets))

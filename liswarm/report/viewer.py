@@ -44,7 +44,7 @@ class RerunRecorder:
         d = result.detections
         if len(d.points):
             rec.log("clusters", rr.Points3D(d.position, radii=0.15, colors=[255, 140, 0], labels=[str(v) for v in d.label]))
-        confirmed = [t for t in result.tracks if t.state == "confirmed"]
+        confirmed = [t for t in result.tracks if t.state in ("confirmed", "lost")]
         if confirmed:
             ids = np.array([t.track_id for t in confirmed])
             rec.log("tracks", rr.Points3D(np.array([t.position for t in confirmed]), radii=0.2, class_ids=ids % 256,

@@ -23,6 +23,8 @@ from liswarm.recognition.samples import ClusterSamples
 
 __all__ = ["Accumulator"]
 
+VELOCITY_FRAMES = 10  # history kept for the velocity estimate [frames]
+
 
 @dataclass
 class _FrameClusters:
@@ -30,6 +32,8 @@ class _FrameClusters:
 
     time_s: float
     points: np.ndarray  # float32 [M, 4], sorted by cluster
+    offsets: np.ndarray  # float32 [M], point time after time_s [s]
+    offset_sums: np.ndarray  # float64 [K], sum of the cluster's point offsets [s]
     start: np.ndarray  # int32 [K], first point of each cluster in `points`
     count: np.ndarray  # int32 [K]
     sums: np.ndarray  # float64 [K, 3], sum of the cluster's xyz
@@ -72,24 +76,27 @@ def _walk(history: list, max_age: np.ndarray):
 
 
 def _split_input(result):
-    """(points [M,3], reflectivity [M], labels [M]) of a DetectionResult or a tuple."""
+    """(points [M,3], reflectivity [M], offset_s [M], labels [M]) of a DetectionResult or a tuple."""
+    offsets = None
     if isinstance(result, tuple):
         if len(result) == 5:  # (clusters, points, reflectivity, offset_s, labels)
-            _, points, refl, _, labels = result
+            _, points, refl, offsets, labels = result
         elif len(result) == 3:
             points, refl, labels = result
         else:
             raise InputError(f"Accumulator.update: expected a DetectionResult or a 3/5-tuple, got a {len(result)}-tuple")
     else:
         points, refl, labels = result.points, result.reflectivity, result.labels
+        offsets = getattr(result, "offset_s", None)
     points = np.asarray(points, np.float32).reshape(-1, 3)
     labels = np.asarray(labels).astype(np.int64, copy=False).reshape(-1)
     refl = np.full(len(points), np.nan, np.float32) if refl is None else np.asarray(refl, np.float32).reshape(-1)
-    if len(labels) != len(points) or len(refl) != len(points):
+    offsets = np.zeros(len(points), np.float32) if offsets is None else np.asarray(offsets, np.float32).reshape(-1)
+    if len(labels) != len(points) or len(refl) != len(points) or len(offsets) != len(points):
         raise InputError(
-            f"Accumulator.update: points has {len(points)} rows, reflectivity {len(refl)}, labels {len(labels)}"
+            f"Accumulator.update: points has {len(points)} rows, reflectivity {len(refl)}, offset_s {len(offsets)}, labels {len(labels)}"
         )
-    return points, refl, labels
+    return points, refl, offsets, labels
 
 
 class Accumulator:
@@ -113,11 +120,11 @@ class Accumulator:
             raise InputError(f"accumulate.sample_points: must be >= 1, got {cfg.sample_points}")
         self._wp = init_warp()
         self.device = resolve_device(device)
-        self.depth = max(cfg.frames)
+        # the velocity needs a chain of centroids even where only 1 frame is gathered
+        self.depth = max(max(cfg.frames), VELOCITY_FRAMES)
         self._history: deque[_FrameClusters] = deque(maxlen=self.depth)
         self._capacity = 0  # points per ring slot
         self._ring = None
-        self._next_slot = 0
 
     def reset(self):
         """Forgets the history (e.g. at a gap in the recording)."""
@@ -132,9 +139,10 @@ class Accumulator:
         """Adds one frame and returns the samples of its clusters.
 
         Args:
-            result: a DetectionResult (``points``, ``reflectivity``, ``labels``, -1 = noise) or a
-                tuple (points [M,3], reflectivity [M], labels [M]) or (clusters, points,
-                reflectivity, offset_s, labels). Labels are 0..K-1.
+            result: a DetectionResult (``points``, ``reflectivity``, ``offset_s``, ``labels``,
+                -1 = noise) or a tuple (points [M,3], reflectivity [M], labels [M]) or (clusters,
+                points, reflectivity, offset_s, labels). Labels are 0..K-1. ``offset_s`` (point
+                time after ``time_s``) lets motion compensation undo the smear within a frame.
             time_s: frame time [s].
             frames: accumulate this many frames for every cluster instead of by range.
 
@@ -142,18 +150,18 @@ class Accumulator:
             `ClusterSamples` of the K current clusters, in label order, points a torch tensor
             on this accumulator's device.
         """
-        points, refl, labels = _split_input(result)
+        points, refl, offsets, labels = _split_input(result)
+        if frames is not None and not 1 <= frames <= self.depth:
+            raise InputError(f"Accumulator.update: frames must be in 1..{self.depth}, got {frames}")
         if self._history and time_s <= self._history[-1].time_s:
             self.reset()  # time went backwards: a new sequence
-        cur = self._add_frame(points, refl, labels, float(time_s))
+        cur = self._add_frame(points, refl, offsets, labels, float(time_s))
         want = self.frames_for_range(np.linalg.norm(cur.centroid, axis=1)) if frames is None else None
         if frames is not None:
-            if not 1 <= frames <= self.depth:
-                raise InputError(f"Accumulator.update: frames must be in 1..{self.depth}, got {frames}")
             want = np.full(len(cur.count), frames, np.int32)
         return self._gather(cur, want)
 
-    def _add_frame(self, points, refl, labels, time_s) -> _FrameClusters:
+    def _add_frame(self, points, refl, offsets, labels, time_s) -> _FrameClusters:
         k = int(labels.max()) + 1 if len(labels) else 0
         member = labels >= 0
         order = np.argsort(labels[member], kind="stable")
@@ -165,9 +173,11 @@ class Accumulator:
         start = (np.cumsum(count) - count).astype(np.int32)
         sums = np.zeros((k, 3))
         np.add.at(sums, lab, pts4[:, :3].astype(np.float64))
+        offs = np.ascontiguousarray(offsets[member][order])
+        offset_sums = np.bincount(lab, weights=offs.astype(np.float64), minlength=k)
         centroid = sums / np.maximum(count, 1)[:, None]
         parent, parent_age = self._associate(centroid, time_s)
-        cur = _FrameClusters(time_s, pts4, start, count, sums, centroid, parent, parent_age)
+        cur = _FrameClusters(time_s, pts4, offs, offset_sums, start, count, sums, centroid, parent, parent_age)
         self._store(cur)
         cur.velocity = self._velocity()
         return cur
@@ -233,6 +243,7 @@ class Accumulator:
             # grow geometrically and refill the ring from the host copies of the history
             self._capacity = max(m, 2 * self._capacity, 1024)
             self._ring = wp.zeros(self.depth * self._capacity, dtype=wp.vec4, device=self.device)
+            self._ring_offsets = wp.zeros(self.depth * self._capacity, dtype=wp.float32, device=self.device)
             for past in self._history:
                 self._copy_in(past)
         if len(self._history) == self.depth:
@@ -247,6 +258,8 @@ class Accumulator:
         if len(frame.points):
             src = wp.array(frame.points, dtype=wp.vec4, device=self.device)
             wp.copy(self._ring, src, dest_offset=frame.slot * self._capacity, count=len(frame.points))
+            src = wp.array(frame.offsets, dtype=wp.float32, device=self.device)
+            wp.copy(self._ring_offsets, src, dest_offset=frame.slot * self._capacity, count=len(frame.points))
 
     def _gather(self, cur: _FrameClusters, want: np.ndarray) -> ClusterSamples:
         """Segments of every cluster over its chain, then one gather launch."""
@@ -265,13 +278,18 @@ class Accumulator:
             j = idx[sel]
             frame = history[-1 - a]
             shift = np.zeros((len(j), 3))
-            if self.config.motion_compensation and a > 0:
+            if self.config.motion_compensation:
+                # every point moves to where the object was at the current frame's start:
+                # v * (t_now - t_frame) per segment here, - v * offset_s per point in the kernel
                 shift = cur.velocity[owner] * (cur.time_s - frame.time_s)
             seg_start.append(frame.slot * self._capacity + frame.start[j])
             seg_count.append(frame.count[j])
             seg_shift.append(shift)
             seg_owner.append(owner)
-            np.add.at(sums, owner, frame.sums[j] + shift * frame.count[j, None])
+            moved = shift * frame.count[j, None]
+            if self.config.motion_compensation:
+                moved -= cur.velocity[owner] * frame.offset_sums[j, None]
+            np.add.at(sums, owner, frame.sums[j] + moved)
             np.add.at(total, owner, frame.count[j])
         if total.max(initial=0) > np.iinfo(np.int32).max // max(n, 1):
             raise InputError(f"Accumulator: a cluster accumulated {int(total.max())} points, too many to sample")
@@ -291,12 +309,14 @@ class Accumulator:
                 dim=(k, n),
                 inputs=[
                     self._ring,
+                    self._ring_offsets,
                     arr(cat(seg_start, np.int32), wp.int32),
                     arr(cat(seg_count, np.int32), wp.int32),
                     arr(cat(seg_shift, np.float32), wp.vec3),
                     arr(seg_first, wp.int32),
                     arr(total.astype(np.int32), wp.int32),
                     arr(centre.astype(np.float32), wp.vec3),
+                    arr((cur.velocity if self.config.motion_compensation else np.zeros((k, 3))).astype(np.float32), wp.vec3),
                 ],
                 outputs=[out],
                 device=self.device,

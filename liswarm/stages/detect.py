@@ -6,10 +6,17 @@ the clustered points. Two paths share every kernel and give identical results:
 - `Detector.detect(frame)` (plain): each stage ends with one small host read (its output count),
   which is where the per-stage timings are taken; launches are sized to the counts.
 - The capturable path (the runtime's protocol, liswarm/runtime/work.py): `reserve(n)` grows the
-  buffers, `enqueue(points, reflectivity, offset_s, count)` launches every stage with the counts in
-  device arrays and launches spanning the capacities (no host read, no allocation: one CUDA graph
-  serves every frame size up to the capacity), `collect(frame)` reads one summary (counts, ground
-  plane) and the packed cluster rows. `detect_enqueued(frame)` runs that path directly.
+  input buffers, `enqueue(points, reflectivity, offset_s, count)` launches every stage with the
+  counts in device arrays and launches spanning the capacities (no host read, no allocation: one
+  CUDA graph serves every frame up to the capacities), `collect(frame)` reads one summary (counts,
+  ground plane) and the packed cluster rows. `detect_enqueued(frame)` runs that path directly.
+
+Each later stage (downsample, cluster, reduce) has its own capacity, sized by the counts it has
+seen, since ground removal and voxels shrink a frame several times over and a graph's launches
+span the capacities. Each stage works on its input count clamped to its capacity; `collect`
+compares the true counts with the capacities, and on overflow grows the stage and runs the
+frame's later stages again before reading the rows (nothing is truncated), and the next
+`reserve` returns True so the graph is captured again.
 """
 
 from __future__ import annotations
@@ -43,7 +50,8 @@ class DetectionResult:
         device_points, device_reflectivity, device_offset_s, device_labels: Warp arrays [M] of the
             clustered (preprocessed, downsampled) points; views into the detector's buffers, valid
             until its next `detect`.
-        timings_ms: wall time per stage [ms]: upload, preprocess, downsample, cluster, reduce.
+        timings_ms: wall time per stage [ms]: upload, preprocess, downsample, cluster, reduce
+            (`Detector.detect`); only ``collect`` for the capturable path.
         report: points removed per preprocessing step, ground plane, counts per stage.
     """
 
@@ -122,6 +130,10 @@ class Detector:
         self.kernels = kernels
         self.summary = self.wp.zeros(kernels.SUMMARY_WIDTH, dtype=self.wp.float64, device=dev)
         self.count_in = self.wp.zeros(1, dtype=self.wp.int32, device=dev)  # `detect_enqueued`'s count
+        # the later stages' input counts, clamped to their capacities
+        self.downsample_in = self.wp.zeros(1, dtype=self.wp.int32, device=dev)
+        self.cluster_in = self.wp.zeros(1, dtype=self.wp.int32, device=dev)
+        self.input_count = self.wp.zeros(1, dtype=self.wp.int32, device=dev)  # the frame's, clamped
         self._grown = False  # buffers reallocated outside `reserve` (clusters past capacity in `collect`)
         self.capacity = 0
         self._grow(cap)
@@ -198,15 +210,19 @@ class Detector:
         return self.cluster.supports_device_count(self._bound())
 
     def reserve(self, point_count: int) -> bool:
-        """Grows every buffer to hold a frame of ``point_count`` points (x1.5 at least).
+        """Grows the input stage's buffers to hold a frame of ``point_count`` points (x1.5 at least).
+
+        The later stages (downsample, cluster, reduce) keep capacities of their own, sized by the
+        counts they have seen (ground removal and voxels shrink a frame a lot): a frame whose
+        count outgrows one is caught in `collect`, which grows it and runs the frame's later
+        stages again.
 
         Returns:
             True if any buffer was reallocated since the last call (then `graph_key` changed and a
             captured graph of `enqueue` must be captured again).
         """
-        n = int(point_count)
-        grew = [stage.reserve(n) for stage in (self.preprocess, self.downsample, self.cluster)]
-        grown, self._grown = any(grew) or self._grown, False
+        grew = self.preprocess.reserve(int(point_count))
+        grown, self._grown = grew or self._grown, False
         return grown
 
     def graph_key(self) -> tuple:
@@ -226,16 +242,13 @@ class Detector:
         if not self.capturable:
             raise InputError(f"detect: enqueue needs cluster.eps_m ({self.config.cluster.eps_m} m) within 2^20 "
                              f"cells of preprocess.max_range_m ({self._bound()} m); use detect()")
-        wp, pre = self.wp, self.preprocess
-        pre.enqueue(points, reflectivity, offset_s, count)
-        if self.config.downsample.enabled:
-            self.downsample.enqueue(pre.points_out, pre.refl_out, pre.offset_out, pre.kept)
-        pts, refl, offs, m = self._clustered()
-        self.cluster.enqueue(pts, m, coordinate_bound=self._bound())
-        self._enqueue_reduce()
-        wp.launch(self.kernels.write_detection_summary, dim=1,
-                  inputs=[count, pre.kept, m, self.cluster.cluster_count, pre.removed, pre.ground],
-                  outputs=[self.summary], device=self.device)
+        pre = self.preprocess
+        # a count past the capacity (no `reserve`) is clamped, and `collect` refuses the frame
+        self.wp.launch(self.kernels.clamp_count, dim=1, inputs=[count, pre.capacity], outputs=[self.input_count],
+                       device=self.device)
+        pre.enqueue(points, reflectivity, offset_s, self.input_count)
+        self._enqueue_after_preprocess()
+        self._enqueue_summary()
 
     def collect(self, frame: Frame) -> DetectionResult:
         """The `DetectionResult` of the last enqueued frame: one summary read, one copy of the rows.
@@ -250,12 +263,16 @@ class Detector:
         if n != frame.point_count:
             raise RuntimeError(f"detect: collect got frame {frame.index} of {frame.point_count} points, "
                                f"the device worked on {n}")
-        if clusters > self.reduce.capacity:
-            # more clusters than the reducer holds (never truncated): grow, reduce this frame again;
-            # the next `reserve` reports the growth, so the graph is captured again
-            self.reduce.reserve(clusters)
+        for _ in range(4):  # each stage grows at most once (to its need): three growths at most
+            if not self._grow_overflowed_stage(kept, m, clusters):
+                break
+            # grown: run this frame's later stages again (directly); the next `reserve` reports the
+            # growth, so the graph is captured again for the next frame
             self._grown = True
-            self._enqueue_reduce()
+            self._enqueue_after_preprocess()
+            self._enqueue_summary()
+            s = self.summary.numpy()
+            n, kept, m, clusters = (int(s[k.SUMMARY_INPUT + i]) for i in range(4))
         table = self.reduce.table(clusters)
         removed = dict(zip(("reflectivity", "range", "outlier", "ground", "below_height"),
                            (int(v) for v in s[k.SUMMARY_REMOVED:k.SUMMARY_REMOVED + 5])))
@@ -301,14 +318,40 @@ class Detector:
         return self.reserve(n) or grew
 
     def _clustered(self):
-        """The arrays DBSCAN clusters (capacity-long) and their count on the device."""
+        """The arrays DBSCAN clusters (capacity-long) and their (true) count on the device."""
         pre = self.preprocess
         if self.config.downsample.enabled:
             ds = self.downsample
             return ds.centroid, ds.reflectivity, ds.offset_s, ds.voxel_count
         return pre.points_out, pre.refl_out, pre.offset_out, pre.kept
 
-    def _enqueue_reduce(self):
+    def _enqueue_after_preprocess(self):
+        """Downsample, cluster, reduce on the preprocessor's output, each on its count clamped to its
+        capacity (`collect` checks the true counts afterwards)."""
+        wp, dev, k, pre = self.wp, self.device, self.kernels, self.preprocess
+        if self.config.downsample.enabled:
+            ds = self.downsample
+            wp.launch(k.clamp_count, dim=1, inputs=[pre.kept, ds.capacity], outputs=[self.downsample_in], device=dev)
+            ds.enqueue(pre.points_out, pre.refl_out, pre.offset_out, self.downsample_in)
         pts, refl, offs, m = self._clustered()
-        self.reduce.enqueue(pts, refl, offs, self.cluster.labels, m, self.cluster.cluster_count,
+        wp.launch(k.clamp_count, dim=1, inputs=[m, self.cluster.capacity], outputs=[self.cluster_in], device=dev)
+        self.cluster.enqueue(pts, self.cluster_in, coordinate_bound=self._bound())
+        self.reduce.enqueue(pts, refl, offs, self.cluster.labels, self.cluster_in, self.cluster.cluster_count,
                             dim=self.cluster.capacity)
+
+    def _enqueue_summary(self):
+        pre = self.preprocess
+        self.wp.launch(self.kernels.write_detection_summary, dim=1,
+                       inputs=[self.input_count, pre.kept, self._clustered()[3], self.cluster.cluster_count, pre.removed,
+                               pre.ground],
+                       outputs=[self.summary], device=self.device)
+
+    def _grow_overflowed_stage(self, kept: int, clustered: int, clusters: int) -> bool:
+        """Grows the first stage whose true input count exceeded its capacity; False if none did."""
+        if self.config.downsample.enabled and kept > self.downsample.capacity:
+            return self.downsample.reserve(kept)
+        if clustered > self.cluster.capacity:
+            return self.cluster.reserve(clustered)
+        if clusters > self.reduce.capacity:
+            return self.reduce.reserve(clusters)
+        return False

@@ -23,6 +23,7 @@ from liswarm.stages._arrays import head
 __all__ = ["PreprocessResult", "Preprocessor", "fit_plane_from_moments", "ground_from_state"]
 
 _REASONS = ("reflectivity", "range", "outlier", "ground", "below_height")
+_MOMENT_CHUNK = 64  # points per thread of the inlier moments (fewer same-address float64 atomics)
 
 
 @dataclass
@@ -201,10 +202,12 @@ class Preprocessor:
         wp.launch(k.pick_plane_hypothesis, dim=1,
                   inputs=[self.planes, self.scores, count, cfg.ground_min_inlier_fraction],
                   outputs=[self.ground], device=dev)
+        threads = -(-dim // _MOMENT_CHUNK)
         for _ in range(2):  # refit on the inliers, twice: the second band is the refined plane's
             self.moments.zero_()
-            wp.launch(k.accumulate_plane_inliers, dim=dim,
-                      inputs=[pts, keep, self.ground, cfg.ground_distance_m], outputs=[self.moments], device=dev)
+            wp.launch(k.accumulate_plane_inliers, dim=threads,
+                      inputs=[pts, keep, self.ground, cfg.ground_distance_m, count, threads, _MOMENT_CHUNK],
+                      outputs=[self.moments], device=dev)
             wp.launch(k.fit_ground_plane, dim=1, inputs=[self.moments, cfg.ground_max_depth_m],
                       outputs=[self.ground], device=dev)
 

@@ -16,12 +16,16 @@ from scipy.sparse.csgraph import connected_components
 __all__ = ["assign_components", "assign_dense"]
 
 
-def assign_components(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, row_count: int, col_count: int):
-    """Min-cost maximum matching of a sparse bipartite graph, component by component.
+def assign_components(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, row_count: int, col_count: int,
+                      *, threshold: float | None = None):
+    """Optimal matching of a sparse bipartite graph, component by component.
 
-    Within each component the matching pairs as many rows as possible (only gated edges count),
-    then minimises the summed cost, as linear_sum_assignment on the component's matrix does with
-    non-edges set to a prohibitive cost.
+    Without ``threshold``: min-cost maximum matching: within each component as many rows as
+    possible are paired (only given edges count), then the summed cost is minimised, as
+    linear_sum_assignment on the component's matrix does with non-edges set to a prohibitive cost.
+    With ``threshold``: max-weight matching with edge weights ``threshold - cost`` (an unpaired row
+    or column costs ``threshold`` / 2): a pair is only made when it beats leaving both ends
+    alone, so a coasting track cannot push a chain of neighbours one detection along.
 
     Args:
         rows: row (track) index per edge, shape [E].
@@ -29,6 +33,8 @@ def assign_components(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, row_
         cost: edge cost, shape [E] (finite).
         row_count: number of rows (tracks).
         col_count: number of columns (detections).
+        threshold: cost of leaving a row and a column unpaired (see above); edges costing as
+            much or more are never used.
 
     Returns:
         (matched_rows, matched_cols): index arrays of equal length, sorted by row.
@@ -36,6 +42,9 @@ def assign_components(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, row_
     rows = np.asarray(rows, dtype=np.int64)
     cols = np.asarray(cols, dtype=np.int64)
     cost = np.asarray(cost, dtype=np.float64)
+    if threshold is not None:
+        keep = cost < threshold
+        rows, cols, cost = rows[keep], cols[keep], cost[keep]
     if len(rows) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     nodes = row_count + col_count
@@ -56,7 +65,7 @@ def assign_components(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, row_
 
     # 2 tracks × 2 detections (two neighbours whose gates overlap): both matchings compared in bulk
     square = ~star & (comp_rows[comp] == 2) & (comp_cols[comp] == 2)
-    r2, c2 = _assign_two_by_two(rows[square], cols[square], cost[square], comp[square])
+    r2, c2 = _assign_two_by_two(rows[square], cols[square], cost[square], comp[square], threshold)
     out_rows.append(r2)
     out_cols.append(c2)
 
@@ -67,7 +76,7 @@ def assign_components(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, row_
         bounds = np.flatnonzero(np.r_[True, comp[hard][1:] != comp[hard][:-1], True])
         for start, stop in zip(bounds[:-1], bounds[1:]):
             edges = hard[start:stop]
-            r, c = assign_dense(rows[edges], cols[edges], cost[edges])
+            r, c = assign_dense(rows[edges], cols[edges], cost[edges], threshold=threshold)
             out_rows.append(r)
             out_cols.append(c)
     matched_rows = np.concatenate(out_rows)
@@ -76,8 +85,12 @@ def assign_components(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, row_
     return matched_rows[order], matched_cols[order]
 
 
-def _assign_two_by_two(rows, cols, cost, comp):
-    """Components of exactly two rows and two columns: the better of the two full matchings."""
+def _assign_two_by_two(rows, cols, cost, comp, threshold=None):
+    """Components of exactly two rows and two columns: the better of the two full matchings.
+
+    (With a threshold, every kept edge has positive weight, so a full matching of the two
+    diagonals always beats any single edge of it: comparing the two diagonals is enough.)
+    """
     if len(rows) == 0:
         return rows, cols
     groups, g = np.unique(comp, return_inverse=True)
@@ -96,16 +109,21 @@ def _assign_two_by_two(rows, cols, cost, comp):
     card_b = has[:, 0, 1].astype(int) + has[:, 1, 0]  # matching {(0,1), (1,0)}
     sum_a = val[:, 0, 0] + val[:, 1, 1]
     sum_b = val[:, 0, 1] + val[:, 1, 0]
-    pick_a = (card_a > card_b) | ((card_a == card_b) & (sum_a <= sum_b))
+    if threshold is None:
+        pick_a = (card_a > card_b) | ((card_a == card_b) & (sum_a <= sum_b))
+    else:  # max weight: sum of (threshold - cost) over the present edges
+        pick_a = threshold * card_a - sum_a >= threshold * card_b - sum_b
     # an edge is chosen when it lies on the picked matching's diagonal
     chosen = np.where(pick_a[g], lr == lc, lr != lc)
     return rows[chosen], cols[chosen]
 
 
-def assign_dense(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray):
-    """linear_sum_assignment on the dense matrix of the given edges (non-edges prohibited).
+def assign_dense(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, *, threshold: float | None = None):
+    """linear_sum_assignment on the dense matrix of the given edges.
 
-    Returns (matched_rows, matched_cols) in the caller's indices, gated edges only.
+    Non-edges are prohibited (max cardinality first) or, with ``threshold``, cost 0 against
+    ``cost - threshold`` < 0 for edges (max weight). Returns (matched_rows, matched_cols) in the
+    caller's indices, edges only.
     """
     unique_rows, r = _compact(rows)
     unique_cols, c = _compact(cols)
@@ -113,9 +131,9 @@ def assign_dense(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray):
     # maximises the number of gated pairs and only then their cost.
     spread = float(cost.max() - min(cost.min(), 0.0)) + 1.0
     big = spread * (min(len(unique_rows), len(unique_cols)) + 1)
-    matrix = np.full((len(unique_rows), len(unique_cols)), big)
+    matrix = np.full((len(unique_rows), len(unique_cols)), big if threshold is None else 0.0)
     edge = np.zeros(matrix.shape, dtype=bool)
-    matrix[r, c] = cost
+    matrix[r, c] = cost if threshold is None else cost - threshold
     edge[r, c] = True
     sol_r, sol_c = linear_sum_assignment(matrix)
     keep = edge[sol_r, sol_c]

@@ -144,7 +144,8 @@ class Tracker:
         rows, cols, x_e, P_e, innov, cost = self._gate(detections)
         track_idx, det_idx = np.zeros(0, np.int64), np.zeros(0, np.int64)
         if len(rows):
-            track_idx, det_idx = assign_components(rows, cols, cost, len(self._ids), len(detections))
+            track_idx, det_idx = assign_components(rows, cols, cost, len(self._ids), len(detections),
+                                                   threshold=self._pair_threshold())
             edge = self._edge_lookup(rows, cols, track_idx, det_idx)
             self._correct(track_idx, x_e[edge], P_e[edge], innov[edge], det_t[det_idx])
         # lifecycle of the existing tracks
@@ -243,6 +244,18 @@ class Tracker:
         cost = self.cost(d2, s)
         g = np.flatnonzero(gated)
         return rows[g], cols[g], x_e[g], P_e[g], innov[g], cost[g]
+
+    def _pair_threshold(self) -> float:
+        """Cost above which leaving a track and a detection unpaired is better than pairing them.
+
+        At the gate of a settled track (innovation variance about twice the measurement noise's):
+        any gated pair is worth making on its own, but a chain of near-gate pairs does not beat a
+        single miss.
+        """
+        cfg = self.config
+        if cfg.cost == "mahalanobis":
+            return float(cfg.gate_sigma**2 + 3.0 * np.log(2.0 * cfg.measurement_noise_m**2))
+        return float(cfg.gate_m**2)
 
     @staticmethod
     def _edge_lookup(rows, cols, track_idx, det_idx) -> np.ndarray:
