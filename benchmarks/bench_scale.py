@@ -271,23 +271,25 @@ def machine_info(device: str) -> dict:
 
 # ---------------------------------------------------------------------------- output
 def print_table(results):
-    head = (f"{'scene':<10}{'drones':>7}{'points':>10}{'lat med':>9}{'p95':>8}{'fps':>8}{'us/drone':>9}"
-            f"{'sklearn':>10}{'brute':>10}{'h2d':>8}{'x skl':>7}  same")
+    head = (f"{'scene':<11}{'drones':>6}{'points':>9}{'detect':>8}{'e2e med':>9}{'p95':>8}{'fps':>7}{'det fps':>8}"
+            f"{'us/drone':>9}{'sklearn':>9}{'brute':>9}{'h2d':>7}{'x skl':>6}  same")
     print(head)
     print("-" * len(head))
+    f = lambda v, w, d=1: f"{v:>{w}.{d}f}" if v is not None else f"{'-':>{w}}"  # noqa: E731
     for r in results:
         p = r["peers_ms"]
-        f = lambda v, w=10, d=1: f"{v:>{w}.{d}f}" if v is not None else f"{'-':>{w}}"  # noqa: E731
-        speedup = p["sklearn_pipeline"] / r["latency_ms"]["median"] if p.get("sklearn_pipeline") else None
-        print(f"{r['scene']:<10}{r['drones']:>7}{r['points']:>10}{f(r['latency_ms']['median'], 9, 2)}"
-              f"{f(r['latency_ms']['p95'], 8, 2)}{f(r['fps'], 8)}{f(r['us_per_drone'], 9, 2)}"
-              f"{f(p['sklearn_pipeline'])}{f(p['bruteforce_gpu'])}{f(p['h2d_floor'], 8, 3)}{f(speedup, 7)}"
-              f"  {r['streamed_equals_plain']}")
+        print(f"{r['scene']:<11}{r['drones']:>6}{r['points']:>9}{f(r['detect_latency_ms']['median'], 8, 2)}"
+              f"{f(r['latency_ms']['median'], 9, 2)}{f(r['latency_ms']['p95'], 8, 2)}{f(r['fps'], 7)}"
+              f"{f(r['detect_fps'], 8)}{f(r['us_per_drone'], 9, 1)}{f(p['sklearn_pipeline'], 9)}"
+              f"{f(p['bruteforce_gpu'], 9)}{f(p['h2d_floor'], 7, 3)}{f(r['speedup_vs_sklearn'], 6)}"
+              f"  {r['streamed_equals_plain'] and r['detect_streamed_equals_plain']}")
+    print("detect = preprocess..reduce, the work the scikit-learn and brute-force peers do; "
+          "x skl = sklearn / detect; e2e adds accumulate, classify, track, faults")
     print()
     names = list(STAGES)
-    print(f"{'scene':<10}{'drones':>7}" + "".join(f"{n[:9]:>10}" for n in names) + "   (median ms per stage)")
+    print(f"{'scene':<11}{'drones':>6}" + "".join(f"{n[:9]:>10}" for n in names) + "   (median ms per stage)")
     for r in results:
-        print(f"{r['scene']:<10}{r['drones']:>7}" + "".join(f"{r['stages_ms'].get(n, 0.0):>10.2f}" for n in names))
+        print(f"{r['scene']:<11}{r['drones']:>6}" + "".join(f"{r['stages_ms'].get(n, 0.0):>10.2f}" for n in names))
 
 
 def plot(results, path: str, title: str):
@@ -321,7 +323,8 @@ def plot(results, path: str, title: str):
         if pts:
             ax.plot(*zip(*pts), style, label=label)
 
-    line(b, [r["latency_ms"]["median"] for r in rows], "ko-", "liswarm, latency (median)")
+    line(b, [r["latency_ms"]["median"] for r in rows], "ko-", "liswarm end to end, latency (median)")
+    line(b, [r["detect_latency_ms"]["median"] for r in rows], "co-", "liswarm detection (the peers' work)")
     line(b, [1e3 / r["fps"] if r["fps"] else None for r in rows], "bs-", "liswarm streamed, 1 / throughput")
     line(b, [r["peers_ms"]["sklearn_pipeline"] for r in rows], "r^--", "scikit-learn pipeline")
     line(b, [r["peers_ms"]["bruteforce_gpu"] for r in rows], "mv--", "brute-force DBSCAN (torch)")
@@ -333,7 +336,8 @@ def plot(results, path: str, title: str):
     b.set_title("b) against peers, same frames")
     b.legend(fontsize=7)
 
-    line(c, [r["us_per_drone"] for r in rows], "ko-", "liswarm (step)")
+    line(c, [r["us_per_drone"] for r in rows], "ko-", "liswarm end to end (step)")
+    line(c, [r["us_per_drone_detect"] for r in rows], "co-", "liswarm detection")
     line(c, [1e6 / r["fps"] / n if r["fps"] else None for r, n in zip(rows, x)], "bs-", "liswarm streamed")
     line(c, [1e3 * r["peers_ms"]["sklearn_pipeline"] / n for r, n in zip(rows, x)], "r^--", "scikit-learn pipeline")
     c.set_xscale("log")
@@ -411,9 +415,12 @@ def main(argv=None):
             "frames": len(frames),
             **m,
             "us_per_drone": 1e3 * m["latency_ms"]["median"] / drones,
+            "us_per_drone_detect": 1e3 * m["detect_latency_ms"]["median"] / drones,
             "peers_ms": peers,
             "peer_info": peer_info,
-            "speedup_vs_sklearn": peers["sklearn_pipeline"] / m["latency_ms"]["median"],
+            # like for like: the peer does preprocess..reduce, no classification or tracking
+            "speedup_vs_sklearn": peers["sklearn_pipeline"] / m["detect_latency_ms"]["median"],
+            "speedup_vs_sklearn_end_to_end": peers["sklearn_pipeline"] / m["latency_ms"]["median"],
             "streamed_ms_over_h2d_floor": (1e3 / m["fps"] / peers["h2d_floor"]) if m["fps"] and peers["h2d_floor"] else None,
             "wall_s": time.perf_counter() - t0,
         }

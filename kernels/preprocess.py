@@ -212,13 +212,13 @@ def accumulate_plane_inliers(
     ground: wp.array(dtype=wp.float64),  # [8] ground state: the current plane
     distance: float,  # inlier band [m]
     count: wp.array(dtype=wp.int32),  # [1] points in the frame
-    threads: int,  # threads launched; thread t sums points t, t + threads, ... (coalesced reads)
-    chunk: int,  # points per thread: threads * chunk >= the rows launched for
+    threads: int,  # threads launched; thread t sums points t, t + threads, ... < count (coalesced)
     # outputs
     moments_out: wp.array(dtype=wp.float64),  # [10] count, sum xyz, sum of outer products xx xy xz yy yz zz
 ):
     # the ground is most of a frame: sums in registers first, then 10 atomics per thread, not per
-    # point (all on the same 10 addresses)
+    # point (all on the same 10 addresses); a fixed thread count makes the summation order depend
+    # on the count alone, so every launch of a frame sums the same way (bit-identical on the CPU)
     t = wp.tid()
     if ground[GROUND_VALID] == wp.float64(0.0):
         return
@@ -238,25 +238,25 @@ def accumulate_plane_inliers(
     syy = zero
     syz = zero
     szz = zero
-    for k in range(chunk):
-        i = t + k * threads
-        if i < n:
-            if keep[i] != 0:
-                p = points[i]
-                if wp.abs(wp.dot(nrm, p) + plane[3]) <= distance:
-                    x = wp.float64(p[0] - origin[0])
-                    y = wp.float64(p[1] - origin[1])
-                    z = wp.float64(p[2] - origin[2])
-                    c += wp.float64(1.0)
-                    sx += x
-                    sy += y
-                    sz += z
-                    sxx += x * x
-                    sxy += x * y
-                    sxz += x * z
-                    syy += y * y
-                    syz += y * z
-                    szz += z * z
+    i = t
+    while i < n:
+        if keep[i] != 0:
+            p = points[i]
+            if wp.abs(wp.dot(nrm, p) + plane[3]) <= distance:
+                x = wp.float64(p[0] - origin[0])
+                y = wp.float64(p[1] - origin[1])
+                z = wp.float64(p[2] - origin[2])
+                c += wp.float64(1.0)
+                sx += x
+                sy += y
+                sz += z
+                sxx += x * x
+                sxy += x * y
+                sxz += x * z
+                syy += y * y
+                syz += y * z
+                szz += z * z
+        i += threads
     if c > zero:
         wp.atomic_add(moments_out, 0, c)
         wp.atomic_add(moments_out, 1, sx)

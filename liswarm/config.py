@@ -98,7 +98,7 @@ class TrackConfig:
     motion_model: str = "constant_velocity"  # constant_position | constant_velocity | constant_acceleration
     cost: str = "mahalanobis"  # mahalanobis (innovation log-likelihood) | euclidean
     gate_m: float = 1.5  # hard gate on the distance to the prediction
-    gate_sigma: float = 5.0  # and on the Mahalanobis distance (mahalanobis cost only)
+    gate_sigma: float = 6.5  # and on the Mahalanobis distance (mahalanobis cost only; 5 lost tracks on outliers)
     confirm_hits: int = 3
     max_missed_frames: int = 10  # a confirmed track coasts this many frames before deletion
     tentative_max_missed: int = 1  # a tentative one only this many

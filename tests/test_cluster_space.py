@@ -48,3 +48,22 @@ def test_unknown_space_is_input_error():
         ClusterSpace("polar")
     with pytest.raises(InputError, match="reference_range_m"):
         ClusterSpace("angular", reference_range_m=0.0)
+
+
+def test_detector_angular_space_plain_and_enqueued_paths_agree(device, rng):
+    """The Detector clusters in the angular space on both paths, with identical results."""
+    from liswarm import Frame
+    from liswarm.config import Config
+    from liswarm.stages.detect import Detector
+
+    config = Config()
+    config.cluster.space = "angular"
+    config.preprocess.ground_enabled = False
+    near = np.concatenate([c + rng.uniform(-0.125, 0.125, (40, 3)) for c in ([50, 0, 10], [50, 0.55, 10])])
+    far = np.array([[200, 0, 40], [200, 0.5, 40], [200, 0.25, 40.4]])
+    frame = Frame.from_arrays(np.concatenate([near, far]), reflectivity=np.full(83, 50.0))
+    plain = Detector(config, device=device).detect(frame)
+    enqueued = Detector(config, device=device).detect_enqueued(frame)
+    assert plain.clusters.cluster_count == 3
+    np.testing.assert_array_equal(plain.labels, enqueued.labels)
+    np.testing.assert_allclose(plain.clusters.centroid, enqueued.clusters.centroid, atol=1e-5)

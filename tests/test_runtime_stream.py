@@ -123,7 +123,15 @@ def test_streamed_equals_step_on_simulated_show():
     assert 1 <= runner.stats.graph_captures < len(frames)
 
 
-def test_frames_in_order_none_dropped_with_growth_and_slow_source():
+class _PlainOnly:
+    """Hides the capture protocol: the runtime falls back to ``detect`` on its device thread."""
+
+    def __init__(self, detector):
+        self.detect, self.device = detector.detect, detector.device
+
+
+@pytest.mark.parametrize("path", ["captured", "plain"])
+def test_frames_in_order_none_dropped_with_growth_and_slow_source(path):
     sizes = [300, 4000, 150, 9000, 9000, 20, 12000, 500]  # slots and detector buffers must grow
 
     def slow(frames):
@@ -134,7 +142,11 @@ def test_frames_in_order_none_dropped_with_growth_and_slow_source():
     frames = _frames(sizes)
     plain = _DetectPipeline()
     expected = [plain.step(f) for f in frames]
-    runner = StreamedRunner(_DetectPipeline(), ring_size=2, capacity=256)
+    pipeline = _DetectPipeline()
+    if path == "plain":
+        pipeline.detector = _PlainOnly(pipeline.detector)
+    runner = StreamedRunner(pipeline, ring_size=2, capacity=256)
+    assert runner.stats.mode == path
     got = list(runner.run(slow(frames)))
     assert [g[0] for g in got] == list(range(len(sizes)))
     for a, b in zip(expected, got):

@@ -47,13 +47,22 @@ class ClusterSpace:
             return float(max_range_m)
         return max(float(max_range_m), 3.1416 * self.reference_range_m)
 
+    def reserve(self, count: int) -> bool:
+        """Grows the buffer to ``count`` rows (x1.5 at least); True if it was reallocated.
+
+        Call it outside CUDA graph capture: `run` then allocates nothing.
+        """
+        if self.space == "metric" or count <= self.coords.shape[0]:
+            return False
+        self.coords = self.wp.zeros(max(count, int(self.coords.shape[0] * 1.5) + 1), dtype=self.wp.vec3, device=self.device)
+        return True
+
     def run(self, points, count: int):
         """The first ``count`` points mapped into the clustering space (``points`` itself if metric)."""
         if self.space == "metric" or count == 0:
             return points
         wp = self.wp
-        if count > self.coords.shape[0]:
-            self.coords = wp.zeros(max(count, int(self.coords.shape[0] * 1.5) + 1), dtype=wp.vec3, device=self.device)
+        self.reserve(count)
         from liswarm.kernels import cluster_space as k
 
         wp.launch(k.compute_angular_coordinates, dim=count, inputs=[points, self.reference_range_m], outputs=[self.coords], device=self.device)

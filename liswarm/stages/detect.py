@@ -33,6 +33,7 @@ from liswarm.errors import InputError
 from liswarm.stages._arrays import head
 from liswarm.frame import Frame
 from liswarm.stages.cluster import DBSCAN
+from liswarm.stages.cluster_space import ClusterSpace
 from liswarm.stages.downsample import VoxelDownsampler
 from liswarm.stages.preprocess import Preprocessor
 from liswarm.stages.preprocess import ground_from_state
@@ -125,6 +126,8 @@ class Detector:
         self.preprocess = Preprocessor(self.config.preprocess, capacity=cap, device=dev)
         self.downsample = VoxelDownsampler(self.config.downsample, capacity=cap, device=dev)
         self.reduce = ClusterReducer(capacity=max(cap // 16, 16), device=dev)
+        # the coordinates DBSCAN runs in (metric, or angular: eps that grows with range)
+        self.space = ClusterSpace(cc.space, reference_range_m=cc.reference_range_m, capacity=cap, device=dev)
         from liswarm.kernels import detect as kernels
 
         self.kernels = kernels
@@ -180,7 +183,7 @@ class Detector:
             pts, refl, offs, m = pre.points, pre.reflectivity, pre.offset_s, pre.count
         lap("downsample")
         # exact DBSCAN
-        labels, cluster_count = self.cluster.run(pts, m, coordinate_bound=self._bound())
+        labels, cluster_count = self.cluster.run(self.space.run(pts, m), m, coordinate_bound=self._bound())
         lap("cluster")
         # per-cluster rows
         table = self.reduce.run(pts, refl, offs, labels, m, cluster_count)
@@ -199,7 +202,7 @@ class Detector:
 
     def _bound(self) -> float:
         # preprocessing keeps nothing beyond max_range_m: no need to measure |coordinate|
-        return float(self.config.preprocess.max_range_m)
+        return self.space.bound(self.config.preprocess.max_range_m)
 
     # ---- the capturable path (liswarm/runtime/work.py protocol) ------------------------------
 
@@ -335,7 +338,11 @@ class Detector:
             ds.enqueue(pre.points_out, pre.refl_out, pre.offset_out, self.downsample_in)
         pts, refl, offs, m = self._clustered()
         wp.launch(k.clamp_count, dim=1, inputs=[m, self.cluster.capacity], outputs=[self.cluster_in], device=dev)
-        self.cluster.enqueue(pts, self.cluster_in, coordinate_bound=self._bound())
+        # the mapping spans the cluster capacity: rows past the count are never read
+        span = min(self.cluster.capacity, pts.shape[0])
+        self.space.reserve(span)
+        coords = self.space.run(pts, span)
+        self.cluster.enqueue(coords, self.cluster_in, coordinate_bound=self._bound())
         self.reduce.enqueue(pts, refl, offs, self.cluster.labels, self.cluster_in, self.cluster.cluster_count,
                             dim=self.cluster.capacity)
 

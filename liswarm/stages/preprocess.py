@@ -23,7 +23,9 @@ from liswarm.stages._arrays import head
 __all__ = ["PreprocessResult", "Preprocessor", "fit_plane_from_moments", "ground_from_state"]
 
 _REASONS = ("reflectivity", "range", "outlier", "ground", "below_height")
-_MOMENT_CHUNK = 64  # points per thread of the inlier moments (fewer same-address float64 atomics)
+# threads summing the inlier moments, whatever the frame size: ~50 points each at 1.5M points
+# (64x fewer same-address float64 atomics), and a summation order fixed by the count alone
+_MOMENT_THREADS = 32768
 
 
 @dataclass
@@ -202,11 +204,10 @@ class Preprocessor:
         wp.launch(k.pick_plane_hypothesis, dim=1,
                   inputs=[self.planes, self.scores, count, cfg.ground_min_inlier_fraction],
                   outputs=[self.ground], device=dev)
-        threads = -(-dim // _MOMENT_CHUNK)
         for _ in range(2):  # refit on the inliers, twice: the second band is the refined plane's
             self.moments.zero_()
-            wp.launch(k.accumulate_plane_inliers, dim=threads,
-                      inputs=[pts, keep, self.ground, cfg.ground_distance_m, count, threads, _MOMENT_CHUNK],
+            wp.launch(k.accumulate_plane_inliers, dim=_MOMENT_THREADS,
+                      inputs=[pts, keep, self.ground, cfg.ground_distance_m, count, _MOMENT_THREADS],
                       outputs=[self.moments], device=dev)
             wp.launch(k.fit_ground_plane, dim=1, inputs=[self.moments, cfg.ground_max_depth_m],
                       outputs=[self.ground], device=dev)
