@@ -112,17 +112,25 @@ def simulated_frames(drones: int, count: int, *, device: str, seed: int = 0) -> 
 
 
 # ---------------------------------------------------------------------------- measurements
-def _results_equal(a, b) -> bool:
+def _results_equal(a, b, *, atol: float = 0.0) -> bool:
+    """Same detections and tracks; float fields within ``atol`` (0: bit-identical).
+
+    On a GPU, float atomics in the reductions add in any order, so two plain runs may already
+    differ in the last bits: ``atol`` > 0 separates that from a real difference.
+    """
+    same = (lambda x, y: np.array_equal(x, y)) if atol == 0 else (
+        lambda x, y: x.shape == y.shape and (x.dtype.kind not in "fc" and np.array_equal(x, y)
+                                             or np.allclose(x, y, rtol=0, atol=atol)))
     if a.index != b.index or len(a.tracks) != len(b.tracks) or len(a.faults) != len(b.faults):
         return False
     da, db = a.detections, b.detections
     for name in ("position", "time_s", "size", "points", "label", "score", "cluster"):
-        if not np.array_equal(np.asarray(getattr(da, name)), np.asarray(getattr(db, name))):
+        if not same(np.asarray(getattr(da, name)), np.asarray(getattr(db, name))):
             return False
     for ta, tb in zip(a.tracks, b.tracks):
         if (ta.track_id, ta.state, ta.label) != (tb.track_id, tb.state, tb.label):
             return False
-        if not np.array_equal(np.asarray(ta.position), np.asarray(tb.position)):
+        if not same(np.asarray(ta.position), np.asarray(tb.position)):
             return False
     return True
 
@@ -154,6 +162,7 @@ def measure_pipeline(frames, *, device: str, config: Config, warmup: int):
     timed = len(stamps) - 1 - warmup
     fps = timed / (stamps[-1] - stamps[warmup]) if timed > 0 else None
     equal = len(plain) == len(streamed) and all(_results_equal(a, b) for a, b in zip(plain, streamed))
+    close = len(plain) == len(streamed) and all(_results_equal(a, b, atol=1e-4) for a, b in zip(plain, streamed))
     last = plain[-1]
     detect = measure_detection(frames, device=device, config=config, warmup=warmup)
     return {
@@ -162,7 +171,8 @@ def measure_pipeline(frames, *, device: str, config: Config, warmup: int):
                        "min": float(np.min(latency))},
         "fps": fps,
         "stages_ms": {name: float(np.median(v)) for name, v in stages.items()},
-        "streamed_equals_plain": bool(equal),
+        "streamed_equals_plain": bool(equal),  # bit-identical
+        "streamed_matches_plain": bool(close),  # ids, labels, counts equal; floats within 0.1 mm / 1e-4
         "runtime_mode": runner.stats.mode,
         "graph_captures": runner.stats.graph_captures,
         "detections_last_frame": int(len(last.detections.points)),
@@ -270,6 +280,13 @@ def machine_info(device: str) -> dict:
 
 
 # ---------------------------------------------------------------------------- output
+def _same_word(r) -> str:
+    """streamed vs step-by-step: exact (bit-identical), close (floats within 1e-4) or DIFF."""
+    if r["streamed_equals_plain"] and r["detect_streamed_equals_plain"]:
+        return "exact"
+    return "close" if r.get("streamed_matches_plain") and r["detect_streamed_equals_plain"] else "DIFF"
+
+
 def print_table(results):
     head = (f"{'scene':<11}{'drones':>6}{'points':>9}{'detect':>8}{'e2e med':>9}{'p95':>8}{'fps':>7}{'det fps':>8}"
             f"{'us/drone':>9}{'sklearn':>9}{'brute':>9}{'h2d':>7}{'x skl':>6}  same")
@@ -282,7 +299,7 @@ def print_table(results):
               f"{f(r['latency_ms']['median'], 9, 2)}{f(r['latency_ms']['p95'], 8, 2)}{f(r['fps'], 7)}"
               f"{f(r['detect_fps'], 8)}{f(r['us_per_drone'], 9, 1)}{f(p['sklearn_pipeline'], 9)}"
               f"{f(p['bruteforce_gpu'], 9)}{f(p['h2d_floor'], 7, 3)}{f(r['speedup_vs_sklearn'], 6)}"
-              f"  {r['streamed_equals_plain'] and r['detect_streamed_equals_plain']}")
+              f"  {_same_word(r)}")
     print("detect = preprocess..reduce, the work the scikit-learn and brute-force peers do; "
           "x skl = sklearn / detect; e2e adds accumulate, classify, track, faults")
     print()
@@ -357,12 +374,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--drones", default="150,500,1000,5000,10000,15000")
-    ap.add_argument("--sim-drones", default="150,500", help="sizes also run on simulated frames ('' = none)")
-    ap.add_argument("--frames", type=int, default=20, help="frames per size (the first --warmup are not timed)")
+    ap.add_argument("--sim-drones", default="500", help="sizes also run on simulated frames ('' = none)")
+    ap.add_argument("--frames", type=int, default=12, help="frames per size (the first --warmup are not timed)")
     ap.add_argument("--warmup", type=int, default=2)
-    ap.add_argument("--size-budget-s", type=float, default=12.0,
+    ap.add_argument("--size-budget-s", type=float, default=8.0,
                     help="frames per size are cut so that the plain and streamed runs take about this long")
-    ap.add_argument("--sklearn-budget-s", type=float, default=8.0, help="frames of the sklearn peer per size")
+    ap.add_argument("--sklearn-budget-s", type=float, default=6.0, help="frames of the sklearn peer per size")
     ap.add_argument("--bruteforce-max-s", type=float, default=30.0, help="skip the brute-force peer beyond this")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None)
@@ -380,6 +397,10 @@ def main(argv=None):
     except Exception as exc:  # e.g. a CPU-only torch on a GPU machine: record why, run the rest
         bf = {"peer": None, "rate": float("nan"), "error": f"{type(exc).__name__}: {exc}"}
     results = []
+    out = {"machine": machine_info(device), "config": config.to_dict(), "bruteforce_pair_rate_per_s": bf["rate"],
+           "results": results}
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     jobs = [("replicated", n) for n in sizes] + [("simulated", n) for n in sim_sizes]
     for scene, drones in jobs:
         t0 = time.perf_counter()
@@ -427,13 +448,12 @@ def main(argv=None):
         results.append(row)
         print(f"[{scene} {drones} drones: {points} points, {len(frames)} frames, "
               f"{m['latency_ms']['median']:.2f} ms median, {row['wall_s']:.1f} s]", flush=True)
+        out["results"] = results
+        if args.json:  # after every size: a run cut short still leaves what it measured
+            Path(args.json).write_text(json.dumps(out, indent=2, default=float))
     print()
     print_table(results)
-    out = {"machine": machine_info(device), "config": config.to_dict(), "bruteforce_pair_rate_per_s": bf["rate"],
-           "results": results}
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2, default=float))
         print(f"\nwrote {args.json}")
     if args.plot:
         plot(results, args.plot, f"liswarm scalability on {out['machine'].get('gpu', out['machine']['cpu'])} ({device})")

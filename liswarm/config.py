@@ -42,7 +42,7 @@ class PreprocessConfig:
     ground_iterations: int = 256  # RANSAC hypotheses, scored in parallel
     ground_distance_m: float = 0.15  # inlier band around the plane
     ground_min_inlier_fraction: float = 0.05  # fewer inliers: no plane found, nothing removed
-    ground_max_tilt_deg: float = 30.0  # steeper planes (walls) are not ground hypotheses
+    ground_max_tilt_deg: float = 10.0  # steeper planes (walls) are not ground hypotheses
     ground_max_depth_m: float = 100.0  # ground passes below the sensor, at most this far (not a drone layer above)
     ground_sample_points: int = 8192  # points scoring each hypothesis (a fixed stride subsample)
     height_min_m: float = 2.0  # keep points at least this far above the fitted ground
@@ -68,6 +68,8 @@ class ClusterConfig:
     # (eps·range/reference_range_m), so near drones resolve and far sparse returns join
     space: str = "metric"
     reference_range_m: float = 100.0
+    # clusters wider than this are clutter (trees, walls, poles): no drone or bird is that big
+    max_extent_m: float = 2.5
 
 
 @dataclass

@@ -63,10 +63,14 @@ class SwarmPipeline:
 
     def step(self, frame: Frame) -> FrameResult:
         """Runs every stage on one frame and returns its detections, tracks and fault events."""
+        # 1-4. preprocess, downsample, cluster, reduce: Warp kernels; only cluster rows come back
+        return self.finish(frame, self.detector.detect(frame))
+
+    def finish(self, frame: Frame, detection) -> FrameResult:
+        """The host stages (5-8) on a frame whose detection ran already (the streamed runtime
+        runs detection of the next frame on the device meanwhile)."""
         from liswarm.tracking import Detections
 
-        # 1-4. preprocess, downsample, cluster, reduce: Warp kernels; only cluster rows come back
-        detection = self.detector.detect(frame)
         timings = dict(detection.timings_ms)
         clusters = detection.clusters
 
@@ -80,16 +84,19 @@ class SwarmPipeline:
         labels, scores = self.classifier.predict(samples)
         timings["classify"] = (time.perf_counter() - t0) * 1e3
 
-        # 7. track: each detection is filtered at its own measurement time
+        # 7. track: each detection is filtered at its own measurement time; clusters wider than
+        #    any drone or bird (trees, walls, poles) are clutter and never reach the tracker
         t0 = time.perf_counter()
+        extent = np.asarray(clusters.bbox_max, np.float64) - np.asarray(clusters.bbox_min, np.float64)
+        keep = extent.reshape(-1, 3).max(axis=1, initial=0.0) <= self.config.cluster.max_extent_m
         detections = Detections(
-            position=np.asarray(clusters.centroid, np.float64),
-            time_s=frame.time_s + np.asarray(clusters.offset_mean_s, np.float64),
-            size=np.asarray(clusters.bbox_max, np.float64) - np.asarray(clusters.bbox_min, np.float64),
-            points=np.asarray(clusters.count, np.int64),
-            label=np.asarray(labels),
-            score=np.asarray(scores, np.float64),
-            cluster=np.arange(clusters.cluster_count),
+            position=np.asarray(clusters.centroid, np.float64)[keep],
+            time_s=frame.time_s + np.asarray(clusters.offset_mean_s, np.float64)[keep],
+            size=extent[keep],
+            points=np.asarray(clusters.count, np.int64)[keep],
+            label=np.asarray(labels)[keep],
+            score=np.asarray(scores, np.float64)[keep],
+            cluster=np.arange(clusters.cluster_count)[keep],
         )
         tracks = self.tracker.update(detections, frame.time_s)
         timings["track"] = (time.perf_counter() - t0) * 1e3

@@ -7,6 +7,7 @@ fault matching.
 
 from __future__ import annotations
 
+import itertools
 import json
 import platform
 import time
@@ -82,23 +83,27 @@ def run_pipeline(
         out / "tracks.csv", TRACK_COLUMNS
     ) as trk_csv, CsvTable(out / "faults.csv", FAULT_COLUMNS) as flt_csv:
         total = source.frame_count if max_frames is None else min(source.frame_count or max_frames, max_frames)
-        for frame in progress(source.frames, total=total, description="tracking", enabled=show_progress):
-            if max_frames is not None and frames >= max_frames:
-                break
-            t0 = time.perf_counter()
-            result = pipeline.step(frame)
-            timings["total"].append((time.perf_counter() - t0) * 1e3)
+        frames_in = source.frames if max_frames is None else itertools.islice(source.frames, max_frames)
+        results, frames_seen = _results(pipeline, frames_in, config, want_frames=rerun_path is not None)
+        t_last = time.perf_counter()
+        for result in progress(results, total=total, description="tracking", enabled=show_progress):
+            now = time.perf_counter()
+            # streamed: the time between results is the sustained per-frame cost
+            timings["total"].append((now - t_last) * 1e3)
+            t_last = now
             for name, ms in result.timings_ms.items():
                 timings.setdefault(name, []).append(ms)
-            viewer.log_frame(frame, result)
+            if frames_seen is not None:
+                viewer.log_frame(frames_seen.pop(0), result)
             frames += 1
             points += result.points_in
-            frame_times.append(frame.time_s)
+            frame_times.append(result.time_s)
+            index = result.index
 
             d = result.detections
             if len(d.points):
                 det_csv.append(
-                    time_s=d.time_s, frame=frame.index, cluster=d.cluster,
+                    time_s=d.time_s, frame=index, cluster=d.cluster,
                     x=d.position[:, 0], y=d.position[:, 1], z=d.position[:, 2],
                     size_x=d.size[:, 0], size_y=d.size[:, 1], size_z=d.size[:, 2],
                     points=d.points, label=d.label, score=d.score,
@@ -110,11 +115,11 @@ def run_pipeline(
                 ids = np.array([t.track_id for t in shown])
                 labels = np.array([t.label for t in shown], dtype=object)
                 trk_csv.append(
-                    time_s=frame.time_s, frame=frame.index, track_id=ids,
+                    time_s=result.time_s, frame=index, track_id=ids,
                     x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2],
                     label=labels, score=np.array([t.score for t in shown]), points=np.array([t.points for t in shown]),
                 )
-                hyp_rows.append(np.column_stack([np.full(len(ids), frame.index), ids, pos]))
+                hyp_rows.append(np.column_stack([np.full(len(ids), index), ids, pos]))
                 hyp_labels.append(labels)
             for ev in result.faults:
                 flt_csv.append(time_s=ev.time_s, track_id=ev.track_id, kind=ev.kind, x=ev.x, y=ev.y, z=ev.z, detail=ev.detail)
@@ -153,6 +158,25 @@ def run_pipeline(
 
         write_report(out, summary=summary, hyps=hyps, labels=labels, faults=fault_events, truth_faults=source.faults)
     return summary
+
+
+def _results(pipeline, frames, config: Config, *, want_frames: bool):
+    """FrameResults of every frame: through the streamed runtime (pinned ring, copy stream, CUDA
+    graph) when ``config.runtime.streamed``, else frame by frame. With ``want_frames`` (a viewer
+    needs the raw points) the plain path also hands back each frame."""
+    if config.runtime.streamed and not want_frames:
+        from liswarm.runtime import StreamedRunner
+
+        runner = StreamedRunner(pipeline, ring_size=config.runtime.ring_size, cuda_graph=config.runtime.cuda_graph)
+        return runner.run(frames), None
+    seen: list = []
+
+    def plain():
+        for frame in frames:
+            seen.append(frame)
+            yield pipeline.step(frame)
+
+    return plain(), (seen if want_frames else None)
 
 
 def _json_default(value):

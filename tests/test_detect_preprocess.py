@@ -44,7 +44,8 @@ def _tilted_scene(rng, tilt_deg, azimuth_deg, d):
 @pytest.mark.parametrize("tilt, azimuth, d", [(0.0, 0.0, 1.5), (8.0, 30.0, 2.0), (17.0, 200.0, 1.2)])
 def test_ground_plane_recovered(device, rng, tilt, azimuth, d):
     points, kind, normal = _tilted_scene(rng, tilt, azimuth, d)
-    cfg = PreprocessConfig(ground_distance_m=0.1, height_min_m=2.0)
+    # hillsides up to 20° (the default accepts 10°: steeper planes are usually walls or canopy)
+    cfg = PreprocessConfig(ground_distance_m=0.1, height_min_m=2.0, ground_max_tilt_deg=20.0)
     res, _ = _run(device, cfg, points)
     assert res.ground_plane is not None
     n_hat, d_hat = res.ground_plane

@@ -77,3 +77,17 @@ def test_shipped_weights_on_fresh_simulated_scenes():
     # the target is 0.99 (measured on 60 fresh scenes: see the eval-classifier report);
     # this small set checks the shipped weights really classify, with room for 1-2 misses
     assert accuracy >= 0.95, f"10-frame accuracy {accuracy:.4f} on {int((known & near).sum())} samples"
+
+
+def test_commands_refuse_bad_options(tmp_path):
+    from liswarm.errors import InputError
+    from liswarm.recognition.command import eval_classifier, train
+
+    with pytest.raises(InputError, match="training seed"):
+        eval_classifier(weights=None, json=tmp_path / "e.json", scenes=1, targets=1, seed=0, train_scenes=1,
+                        segment="truth", downsampling=False, device="cpu")
+    with pytest.raises(InputError, match="--segment"):
+        eval_classifier(weights=None, json=tmp_path / "e.json", scenes=1, targets=1, seed=5, train_scenes=1,
+                        segment="voxels", downsampling=False, device="cpu")
+    with pytest.raises(InputError, match="scenes"):
+        train(out=tmp_path, scenes=0, targets=1, epochs=1, seed=0, alpha_features=False, init=None, threads=0)

@@ -125,9 +125,3 @@ class Classifier:
         score = np.where(few, 0.0, score).astype(np.float32)
         return labels, score
 
-
-def check_model_name(name: str) -> str:
-    valid = ("pointnet", "knn", "svm", "random_forest")
-    if name not in valid:
-        raise InputError(f"classify.model: unknown model {name!r} (valid: {', '.join(valid)})")
-    return name

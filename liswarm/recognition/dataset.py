@@ -106,7 +106,7 @@ def draw_targets(rng: np.random.Generator, sensor, count: int, *, seconds: float
     return out
 
 
-def _frame_clusters(frame, segment: str, eps: float, object_ids: np.ndarray):
+def _frame_clusters(frame, segment: str, eps: float):
     """(labels [N] 0..K-1 / -1, object id of each cluster [K]) of one frame."""
     truth = frame.truth
     if segment == "truth":
@@ -176,7 +176,7 @@ def build_dataset(
         for f, frame in enumerate(sim.frames()):
             if downsample is not None:
                 frame = downsample(frame)
-            lab, owner = _frame_clusters(frame, segment, eps, np.arange(len(targets)))
+            lab, owner = _frame_clusters(frame, segment, eps)
             for k, acc in accs.items():
                 out = acc.update((None, frame.points, frame.reflectivity, frame.offset_s, lab), frame.time_s)
                 if f + 1 < k or len(out) == 0:

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
 __all__ = ["TrainResult", "batch_inputs", "train_pointnet"]
-
-from dataclasses import dataclass, field
 
 
 @dataclass
