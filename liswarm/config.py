@@ -107,6 +107,12 @@ class TrackConfig:
     process_noise: float = 2.0  # acceleration spectral density [m²/s³]
     measurement_noise_m: float = 0.15  # centroid noise of one detection [m] (few points at 150-220 m)
     birth_speed_mps: float = 5.0  # velocity spread of a new track [m/s]
+    swarm_radius_m: float = 0.0  # swarm prior: neighbours' median velocity within this radius (0: off)
+    swarm_velocity_noise_mps: float = 1.0  # … is a measurement of a track's velocity with this noise
+    swarm_min_neighbours: int = 2  # … when at least this many confirmed neighbours …
+    swarm_fresh_frames: int = 5  # … seen in the last this many frames
+    clutter_extent_m: float = 0.0  # clusters wider than this, and fragments near them, are clutter (0: off)
+    clutter_radius_m: float = 4.0  # … fragments within this distance of a wide cluster
     smoothing_sigma_frames: float = 1.5
 
 

@@ -67,7 +67,7 @@ def test_shipped_weights_on_fresh_simulated_scenes():
 
     clf = Classifier.load()
     assert clf.meta.get("train_seed") != 4242
-    data = build_dataset(4242, 4, targets_per_scene=6, frame_counts=(10,))
+    data = build_dataset(4242, 8, targets_per_scene=6, frame_counts=(10,))
     known = data.samples.point_total >= clf.unknown_below_points
     labels, _ = clf.predict(data.samples)
     truth = np.asarray(CLASSES)[data.label]

@@ -32,7 +32,7 @@ def train(
     out: Path = typer.Option(..., "--out", help="Folder for pointnet.safetensors + pointnet.json."),
     scenes: int = typer.Option(160, help="Simulated scenes (each ~1.5 s, a few targets)."),
     targets: int = typer.Option(6, help="Targets per scene."),
-    epochs: int = typer.Option(16, help="Training epochs."),
+    epochs: int = typer.Option(28, help="Training epochs."),
     seed: int = typer.Option(TRAIN_SEED, help="Seed of the training scenes and of the network."),
     alpha_features: bool = typer.Option(False, help="Fuse the alpha-shape features into the network."),
     init: Path = typer.Option(None, "--init", help="Start from these weights (fine-tuning)."),

@@ -23,6 +23,7 @@ __all__ = ["STATES", "TABLE_COLUMNS", "Track", "TrackList", "Tracker"]
 STATES = ("tentative", "confirmed", "lost")
 TABLE_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points")
 _NEIGHBOURS = 4  # detections looked up per track before an exact fallback query
+_SWARM_NEIGHBOURS = 8  # nearest confirmed tracks whose velocities form the swarm prior
 
 
 @dataclass(slots=True)
@@ -140,6 +141,9 @@ class Tracker:
         self.frame = self.frame + 1 if frame is None else int(frame)
         time_s = float(time_s)
         det_t = detections.time_s
+        # swarm prior: a drone of a show flies like its neighbours, so their mean velocity is a
+        # pseudo-measurement of its own (new and long-unseen tracks learn it before gating)
+        self._swarm_prior(time_s)
         # associate: gated pairs, each predicted to its detection's own time
         rows, cols, x_e, P_e, innov, cost = self._gate(detections)
         track_idx, det_idx = np.zeros(0, np.int64), np.zeros(0, np.int64)
@@ -174,11 +178,17 @@ class Tracker:
             self._history.append(arrays)
         return arrays
 
-    def table(self, *, states: tuple[str, ...] = ("confirmed", "lost"), backfill: bool = True) -> dict[str, np.ndarray]:
+    def table(self, *, states: tuple[str, ...] = ("confirmed", "lost"), backfill: bool = True,
+              fill_gaps: bool = False) -> dict[str, np.ndarray]:
         """All recorded frames as CSV columns (`TABLE_COLUMNS`): rows of tracks in ``states``.
 
         With ``backfill`` a track that got confirmed also keeps the rows of its tentative frames
         (an offline table knows what the live output could not yet: that the track was real).
+        With ``fill_gaps`` the frames between two detections of a track get positions on the
+        straight line between them instead of the coasting prediction, and coasted rows after a
+        track's last detection are dropped (`liswarm.tracking.trajectory.interpolate_gaps`): with
+        sparse returns (a drone seen every few frames) the offline table is then far closer to
+        the truth than the live filter state.
         """
         for state in states:
             if state not in STATES:
@@ -201,7 +211,13 @@ class Tracker:
                     out[name].append(arrays[name][keep])
         empty = {"label": np.zeros(0, "<U7"), "frame": np.zeros(0, np.int64), "track_id": np.zeros(0, np.int64),
                  "points": np.zeros(0, np.int64)}
-        return {name: np.concatenate(parts) if parts else empty.get(name, np.zeros(0)) for name, parts in out.items()}
+        table = {name: np.concatenate(parts) if parts else empty.get(name, np.zeros(0)) for name, parts in out.items()}
+        if fill_gaps:
+            from liswarm.tracking.trajectory import interpolate_gaps
+
+            filled = interpolate_gaps(table)
+            table = {name: filled[name] for name in TABLE_COLUMNS}
+        return table
 
     # ----------------------------------------------------------------- private
     def _gate(self, detections: Detections):
@@ -244,6 +260,41 @@ class Tracker:
         cost = self.cost(d2, s)
         g = np.flatnonzero(gated)
         return rows[g], cols[g], x_e[g], P_e[g], innov[g], cost[g]
+
+    def _swarm_prior(self, time_s: float) -> None:
+        """Kalman update of each track's velocity with the median velocity of its neighbours.
+
+        Neighbours are confirmed tracks seen in the last ``swarm_fresh_frames`` frames within
+        ``swarm_radius_m`` (positions predicted to ``time_s``); at least ``swarm_min_neighbours``
+        of them are needed. The measurement noise ``swarm_velocity_noise_mps`` is how far a drone's
+        velocity may differ from its neighbours' (formation transitions: ~0.5 m/s typical).
+        """
+        cfg = self.config
+        if cfg.swarm_radius_m <= 0 or self.model.order < 2 or len(self._ids) < 2:
+            return
+        anchor = np.flatnonzero(self._confirmed & (self._misses <= cfg.swarm_fresh_frames)
+                                & (self._hits >= cfg.confirm_hits + 1))
+        if len(anchor) < cfg.swarm_min_neighbours:
+            return
+        pos = self.model.propagate(self._x, time_s - self._t)[:, 0]
+        k = min(_SWARM_NEIGHBOURS + 1, len(anchor))
+        dist, idx = cKDTree(pos[anchor]).query(pos, k=k, distance_upper_bound=cfg.swarm_radius_m)
+        dist, idx = dist.reshape(len(pos), k), idx.reshape(len(pos), k)
+        ok = np.isfinite(dist)
+        safe = np.where(ok, idx, 0)
+        ok &= anchor[safe] != np.arange(len(pos))[:, None]  # not itself
+        count = ok.sum(axis=1)
+        use = np.flatnonzero(count >= cfg.swarm_min_neighbours)
+        if len(use) == 0:
+            return
+        vel = self._x[anchor[safe[use]], 1]  # [U, k, 3]
+        vel = np.where(ok[use][:, :, None], vel, np.nan)
+        v_nb = np.nanmedian(vel, axis=1)
+        P = self._P[use]
+        s = P[:, 1, 1] + cfg.swarm_velocity_noise_mps**2
+        gain = P[:, :, 1] / s[:, None]
+        self._x[use] += gain[:, :, None] * (v_nb - self._x[use, 1])[:, None, :]
+        self._P[use] = P - gain[:, :, None] * P[:, None, 1, :]
 
     def _pair_threshold(self) -> float:
         """Cost above which leaving a track and a detection unpaired is better than pairing them.
