@@ -95,13 +95,15 @@ def split_time_field(values: np.ndarray, *, integer_ns: bool | None = None) -> t
 
 
 def make_frame(points, reflectivity=None, offset_s=None, *, time_s: float, index: int, source: str,
-               dropped_invalid: int = 0, dropped_empty: int = 0) -> Frame:
+               dropped_invalid: int = 0, dropped_empty: int = 0, finite: bool = False) -> Frame:
     """`Frame.from_arrays(..., drop_zero_rows=True)` for reader output, column-wise for speed.
 
     Same rules: rows with a NaN/inf coordinate or offset are dropped and counted in
     ``dropped_invalid``, (0, 0, 0) rows in ``dropped_empty``; missing reflectivity is NaN,
     missing offsets 0. Tests compare it with `Frame.from_arrays`. It tests the three columns
     separately because NumPy's row-wise ``all(axis=1)`` over [N, 3] runs ~10x slower.
+    ``finite=True`` says the caller knows every coordinate and offset is finite (integer file
+    data times a scale), which skips the NaN/inf pass.
     """
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] != 3 or pts.dtype.kind not in "fiu":
@@ -114,23 +116,27 @@ def make_frame(points, reflectivity=None, offset_s=None, *, time_s: float, index
     offs = np.zeros(n, np.float32) if offset_s is None else np.asarray(offset_s).astype(np.float32, copy=False)
     if refl.shape != (n,) or offs.shape != (n,):
         raise InputError(f"{source}: reflectivity/offset_s must have {n} rows, got {refl.shape} and {offs.shape}")
-    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
-    if np.isfinite(pts).all() and (offset_s is None or np.isfinite(offs).all()):  # one fast pass, usually
-        keep = np.ones(n, bool)
-    else:
-        keep = np.isfinite(x)
-        keep &= np.isfinite(y)
-        keep &= np.isfinite(z)
+    keep = None  # None: every row finite
+    if not finite and not (np.isfinite(pts).all() and (offset_s is None or np.isfinite(offs).all())):
+        keep = np.isfinite(pts[:, 0])
+        keep &= np.isfinite(pts[:, 1])
+        keep &= np.isfinite(pts[:, 2])
         if offset_s is not None:
             keep &= np.isfinite(offs)
-    invalid = n - int(np.count_nonzero(keep))
+    invalid = 0 if keep is None else n - int(np.count_nonzero(keep))
     # (x, y, z) == 0 row by row: compare all at once, then AND the three bytes of each row
     eq = (pts == 0).view(np.uint8).reshape(n, 3)
-    zero = (eq[:, 0] & eq[:, 1] & eq[:, 2]).view(bool)
-    zero &= keep
+    zero = eq[:, 0] & eq[:, 1]
+    zero &= eq[:, 2]
+    zero = zero.view(bool)
+    if keep is not None:
+        zero &= keep
     empty = int(np.count_nonzero(zero))
     if invalid or empty:
-        keep &= ~zero
+        if keep is None:
+            keep = ~zero
+        else:
+            keep &= ~zero
         pts, refl, offs = _select_rows(pts, keep), refl[keep], offs[keep]
     pts, refl, offs = (_owned(a) for a in (pts, refl, offs))
     return Frame(points=pts, reflectivity=refl, offset_s=offs, time_s=float(time_s), index=int(index),
@@ -167,11 +173,13 @@ class Chunk:
         points: [N, 3] positions [m] (padding rows may still be in; they are dropped per frame).
         reflectivity: [N] 0-255 or None.
         time_s: [N] float64 absolute time of each point [s].
+        finite: True when the reader guarantees every coordinate and time is finite.
     """
 
     points: np.ndarray
     reflectivity: np.ndarray | None
     time_s: np.ndarray
+    finite: bool = False  # the reader guarantees finite points and times (skips the NaN/inf pass)
 
 
 def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> Iterator[Frame]:
@@ -194,6 +202,7 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
     index = 0
 
     inv_period = 1.0 / period
+    all_finite = True  # every chunk so far promised finite points and times
 
     def bins_of(t: np.ndarray) -> np.ndarray:
         # a point on a boundary (k·P up to float rounding) opens frame k, not k-1
@@ -208,11 +217,12 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
     def frame_of(pts, refl, t, a, b, bin_k):
         nonlocal index, late
         start = float(bin_k) * period
-        offs = (t[a:b] - start).astype(np.float32)
+        offs = np.empty(b - a, np.float32)
+        np.subtract(t[a:b], start, out=offs, casting="unsafe")  # float64 difference, rounded once
         if b > a and offs.min() < 0:  # boundary points (within _BIN_EPS) start at 0
             np.maximum(offs, 0.0, out=offs)
         frame = make_frame(pts[a:b], None if refl is None else refl[a:b], offs, time_s=start, index=index,
-                           source=source, dropped_invalid=late)
+                           source=source, dropped_invalid=late, finite=all_finite)
         late = 0
         index += 1
         return frame
@@ -262,6 +272,7 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
         t = chunk.time_s
         if t.size == 0:
             continue
+        all_finite = all_finite and chunk.finite
         if has_refl is None:
             has_refl = chunk.reflectivity is not None
         refl = chunk.reflectivity if has_refl else None

@@ -40,12 +40,46 @@ __all__ = ["DeviceInfo", "LivoxHeader", "read_livox", "read_livox_header", "read
 def _gather(base: np.ndarray, offs: np.ndarray, dtype: np.dtype) -> np.ndarray:
     """Records of `dtype` at byte offsets `offs` of `base` (uint8), as one structured array.
 
-    A sliding-window view (row i = bytes i .. i+itemsize) turns the gather into one fancy index
-    that copies whole rows; the walk has checked that every record lies inside the file.
+    A sliding-window view of opaque `itemsize`-byte items (item i = bytes i .. i+itemsize) turns
+    the gather into one fancy index that copies whole items (a memcpy each, ~2x faster than rows
+    of a uint8 window); the walk has checked that every record lies inside the file.
     """
     k = dtype.itemsize
-    window = np.lib.stride_tricks.as_strided(base, shape=(base.size - k + 1, k), strides=(1, 1), writeable=False)
-    return window[offs].view(dtype)[:, 0]
+    window = np.ndarray((base.size - k + 1,), np.dtype((np.void, k)), buffer=base, strides=(1,))
+    return window[offs].view(dtype)
+
+
+def _cartesian_points(base: np.ndarray, offs: np.ndarray, ptype: _PointType, slots: int, head_size: int,
+                      package_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points [N, 3] float32 [m] and reflectivity [N] float32 of Cartesian packages at byte `offs`.
+
+    Rows in package, slot, return order. Packages that follow each other in the file (a run at the
+    package stride) are read as one strided view straight from the file: their coordinate bytes
+    are copied into an aligned integer array (NumPy converts unaligned 14-byte-strided int32 ~3x
+    slower than aligned ones), then one multiply scales the lot to metres.
+    """
+    coord = ptype.dtype["x0"]  # <i4 (mm) or <i2 (cm)
+    ret_size = ptype.dtype.itemsize // ptype.returns  # bytes of one return (x, y, z, refl[, tag])
+    refl_at = ptype.dtype.fields["refl0"][1]
+    per_pkg = slots * ptype.returns
+    n = offs.size * per_pkg
+    raw = np.empty((n, 3), coord.newbyteorder("="))
+    refl = np.empty(n, np.float32)
+    raw_items = raw.view(np.dtype((np.void, 3 * coord.itemsize))).reshape(n)
+    item = np.dtype((np.void, 3 * coord.itemsize))
+    shape_strides = (package_size, ptype.dtype.itemsize, ret_size)
+    cuts = np.flatnonzero(np.diff(offs) != package_size) + 1
+    starts, ends = np.r_[0, cuts].tolist(), np.r_[cuts, offs.size].tolist()
+    for a, b in zip(starts, ends):
+        at = int(offs[a]) + head_size
+        shape = (b - a, slots, ptype.returns)
+        rows = slice(a * per_pkg, b * per_pkg)
+        raw_items[rows].reshape(shape)[...] = np.ndarray(shape, item, buffer=base, offset=at, strides=shape_strides)
+        refl[rows].reshape(shape)[...] = np.ndarray(shape, np.uint8, buffer=base, offset=at + refl_at,
+                                                    strides=shape_strides)
+    xyz = np.empty((n, 3), np.float32)
+    np.multiply(raw, np.float32(ptype.scale), out=xyz, casting="unsafe")
+    return xyz, refl
 
 
 class _Spacing:
@@ -134,25 +168,31 @@ def _decode(path, buf, size: int, header: LivoxHeader, offs: np.ndarray, spacing
         sel_offs = offs[sel]
         if int(sel_offs.max()) + pk_dtype.itemsize > size:  # the walk checked this; keep the view in bounds
             raise bad(path, f"byte {int(sel_offs.max())}", "package runs past the end of the file")
-        pts = _gather(base, sel_offs, pk_dtype)["pts"]  # [packages, slots]
-        g_xyz, g_refl = _slot_points(pts, ptype)  # [packages, slots, returns, 3], [packages, slots, returns]
-        g_t = pkg_time[sel][:, None] + step_all[sel][:, None] * np.arange(slots)[None, :]
+        if ptype.spherical:
+            pts = _gather(base, sel_offs, pk_dtype)["pts"]  # [packages, slots]
+            g_xyz, g_refl = _slot_points(pts, ptype)  # [packages, slots, returns, 3], [packages, slots, returns]
+            g_xyz, g_refl = g_xyz.reshape(-1, 3), g_refl.reshape(-1)
+        else:
+            g_xyz, g_refl = _cartesian_points(base, sel_offs, ptype, slots, hdr_dtype.itemsize, pk_dtype.itemsize)
+        g_t = np.multiply.outer(step_all[sel], np.arange(slots, dtype=np.float64))
+        g_t += pkg_time[sel][:, None]
         if ptype.returns > 1:
             g_t = np.repeat(g_t, ptype.returns, axis=1)
         if len(groups) == 1:  # one layout (the usual file): already in file order
-            xyz, refl, times = g_xyz.reshape(-1, 3), g_refl.reshape(-1), g_t.reshape(-1)
+            xyz, refl, times = g_xyz, g_refl, g_t.reshape(-1)
             break
         # several layouts: scatter each package's points to its place in file order
         rows = (first[sel][:, None] + np.arange(slots * ptype.returns)[None, :]).reshape(-1)
-        xyz[rows] = g_xyz.reshape(-1, 3)
-        refl[rows] = g_refl.reshape(-1)
+        xyz[rows] = g_xyz
+        refl[rows] = g_refl
         times[rows] = g_t.reshape(-1)
     if extrinsics and any(d.extrinsic_enable for d in header.devices):
         dev_all = np.repeat(device, count_of)
         empty = (xyz == 0).all(axis=1)  # no-return rows stay (0, 0, 0) so frames drop and count them
         _apply_extrinsics(xyz, dev_all, header.devices)
         xyz[empty] = 0.0
-    return Chunk(points=xyz, reflectivity=refl, time_s=times)
+    # integer coordinates times a scale, finite extrinsics, u64 or UTC package times: all finite
+    return Chunk(points=xyz, reflectivity=refl, time_s=times, finite=True)
 
 
 def _slot_points(pts: np.ndarray, ptype: _PointType) -> tuple[np.ndarray, np.ndarray]:

@@ -304,6 +304,10 @@ class Tracker:
         single miss.
         """
         cfg = self.config
+        if cfg.new_track_cost > 0:
+            # set explicitly: a broad (long-coasting) track may still pair while its
+            # 3·ln(s) stays below it (the default caps s near gate_sigma² · 2σ² / e^…)
+            return float(cfg.new_track_cost)
         if cfg.cost == "mahalanobis":
             return float(cfg.gate_sigma**2 + 3.0 * np.log(2.0 * cfg.measurement_noise_m**2))
         return float(cfg.gate_m**2)
