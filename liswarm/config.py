@@ -25,6 +25,7 @@ __all__ = [
     "RuntimeConfig",
     "TrackConfig",
     "load_config",
+    "read_toml",
     "write_config",
 ]
 
@@ -210,18 +211,22 @@ def config_from_dict(data: dict, *, source: str = "config") -> Config:
     return config
 
 
+def read_toml(path: str | Path, *, what: str = "config") -> dict:
+    """The tables of a TOML file; a missing or malformed file is an `InputError` naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: {what} file not found")
+    try:
+        return tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+
+
 def load_config(path: str | Path | None) -> Config:
     """Defaults, overridden by the TOML file at ``path`` when given."""
     if path is None or str(path) == "":
         return Config()
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: config file not found")
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
-    return config_from_dict(data, source=str(path))
+    return config_from_dict(read_toml(path), source=str(path))
 
 
 def write_config(config, out_dir: str | Path, name: str = "config.toml") -> Path:

@@ -234,16 +234,9 @@ class ScenarioConfig:
     @classmethod
     def load(cls, path) -> ScenarioConfig:
         """The ``[scenario]`` table of a TOML file (e.g. a recording's scenario.toml)."""
-        import tomllib
-        from pathlib import Path
+        from liswarm.config import read_toml
 
-        path = Path(path)
-        if not path.is_file():
-            raise InputError(f"{path}: scenario file not found")
-        try:
-            data = tomllib.loads(path.read_text())
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise InputError(f"{path}: not valid TOML ({exc})") from None
+        data = read_toml(path, what="scenario")
         return cls.from_dict(data.get("scenario", data), source=str(path))
 
     @property
