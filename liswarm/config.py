@@ -112,6 +112,8 @@ class TrackConfig:
     swarm_velocity_noise_mps: float = 1.0  # … is a measurement of a track's velocity with this noise
     swarm_min_neighbours: int = 2  # … when at least this many confirmed neighbours …
     swarm_fresh_frames: int = 5  # … seen in the last this many frames
+    swarm_calm_speed_mps: float = 0.0  # neighbours slower than this: process noise scaled down (0: off) …
+    swarm_calm_noise_ratio: float = 0.2  # … by their speed / swarm_calm_speed_mps, at least this ratio
     new_track_cost: float = 0.0  # pair cost above which a detection rather starts a track (0: gate_sigma² + 3·ln(2σ²))
     clutter_extent_m: float = 0.0  # clusters wider than this, and fragments near them, are clutter (0: off)
     clutter_radius_m: float = 4.0  # … fragments within this distance of a wide cluster

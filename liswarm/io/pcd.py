@@ -9,6 +9,7 @@ units). Other fields are ignored. liswarm's writer adds a header comment
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -60,7 +61,20 @@ def _parse_header(path, raw: bytes):
     return head, line_end + 1, time_s
 
 
+_DTYPES: dict[tuple, tuple[np.dtype, list[str], list[int]]] = {}  # field layouts seen (a folder shares one)
+
+
 def _dtype(path, head) -> tuple[np.dtype, list[str], list[int]]:
+    key = tuple(tuple(head[k]) if k in head else None for k in ("FIELDS", "SIZE", "TYPE", "COUNT", "DATA"))
+    hit = _DTYPES.get(key)
+    if hit is None:
+        hit = _build_dtype(path, head)  # raises on a bad layout, which is then never cached
+        if len(_DTYPES) < 256:
+            _DTYPES[key] = hit
+    return hit[0], list(hit[1]), list(hit[2])
+
+
+def _build_dtype(path, head) -> tuple[np.dtype, list[str], list[int]]:
     for key in ("FIELDS", "SIZE", "TYPE", "DATA"):
         if key not in head:
             raise bad(path, "header", f"missing {key} line")
@@ -152,6 +166,34 @@ def _read_body(path, raw: bytes, start: int, head, dtype: np.dtype, names, count
     raise bad(path, "header", f"unsupported DATA {kind!r} (valid: ascii, binary, binary_compressed)")
 
 
+def _read_aligned(path: Path) -> tuple[np.ndarray, int]:
+    """The file's bytes in a uint8 array, placed so that its binary body starts 8-byte aligned.
+
+    Returns (buffer, where the file starts in it). NumPy copies and converts unaligned fields
+    through a slow buffered path (~3x), and the body starts wherever the text header ends.
+    """
+    try:
+        with open(path, "rb", buffering=0) as f:
+            head = f.read(4096)
+            end = head.find(b"\nDATA")
+            line_end = head.find(b"\n", end + 1) if end >= 0 else -1
+            shift = (-(line_end + 1)) % 8 if line_end >= 0 else 0
+            size = os.fstat(f.fileno()).st_size
+            buf = np.empty(shift + max(size, len(head)), np.uint8)
+            buf[shift : shift + len(head)] = np.frombuffer(head, np.uint8)
+            got = len(head)
+            view = memoryview(buf)[shift + got :]
+            while view.nbytes:  # readinto can return less than asked; 0 = end of file
+                k = f.readinto(view)
+                if not k:
+                    break
+                got += k
+                view = view[k:]
+    except OSError as err:
+        raise bad(path, "", f"cannot read: {err.strerror}") from None
+    return buf[: shift + got], shift
+
+
 def load_pcd(path) -> Cloud:
     """Reads one PCD file.
 
@@ -163,11 +205,9 @@ def load_pcd(path) -> Cloud:
         InputError: wrong header, a missing x/y/z field, or data shorter than the header says.
     """
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as err:
-        raise bad(path, "", f"cannot read: {err.strerror}") from None
-    head, start, time_s = _parse_header(path, raw[:_HEADER_MAX])
+    raw, start_hint = _read_aligned(path)
+    head, start, time_s = _parse_header(path, raw[start_hint : start_hint + _HEADER_MAX].tobytes())
+    start += start_hint
     dtype, names, counts = _dtype(path, head)
     points = _point_count(path, head)
     rec = _read_body(path, raw, start, head, dtype, names, counts, points)
@@ -178,19 +218,16 @@ def load_pcd(path) -> Cloud:
     fields = [dtype.fields[lower[a]] for a in "xyz"]
     if any(f[0].shape for f in fields):
         raise bad(path, "header", "field x, y or z has COUNT > 1")
-    if all(f[0] == np.dtype("<f4") for f in fields) and fields[1][1] == fields[0][1] + 4 \
-            and fields[2][1] == fields[0][1] + 8:
-        # x y z adjacent float32 (as nearly every writer lays them out): one strided view, copied once later
-        xyz = np.ndarray((points, 3), "<f4", buffer=rec, offset=fields[0][1], strides=(dtype.itemsize, 4))
-    else:
-        xyz = np.empty((points, 3), np.float32)
-        for i, a in enumerate("xyz"):
-            xyz[:, i] = rec[lower[a]]
+    # one 1-D copy per axis: NumPy copies a strided [N, 3] view of records ~3x slower
+    xyz = np.empty((points, 3), np.float32)
+    for i, a in enumerate("xyz"):
+        xyz[:, i] = rec[lower[a]]
     refl = next((rec[lower[n]].astype(np.float32) for n in _INTENSITY if n in lower and rec[lower[n]].ndim == 1), None)
     offset = None
     tname = next((lower[n] for n in _TIME if n in lower and rec[lower[n]].ndim == 1), None)
     if tname is not None:
-        offset, start_s = split_time_field(rec[tname])
+        # contiguous first: min/max and the checks that follow run ~2x faster on packed values
+        offset, start_s = split_time_field(np.ascontiguousarray(rec[tname]))
         if start_s is not None and time_s is None:
             time_s = start_s
     return Cloud(points=xyz, reflectivity=refl, offset_s=offset, time_s=time_s)

@@ -116,7 +116,8 @@ class Classifier:
 
         if len(samples) == 0:
             return np.zeros(0, dtype="<U7"), np.zeros(0, np.float32)
-        prob = torch.softmax(self.logits(samples), dim=1)
+        with _cpu_threads(torch, 1 if self.device.type == "cpu" else None):
+            prob = torch.softmax(self.logits(samples), dim=1)
         score, idx = prob.max(dim=1)
         score, idx = score.float().cpu().numpy(), idx.cpu().numpy()
         labels = np.asarray(CLASSES, dtype="<U7")[idx]
@@ -125,3 +126,25 @@ class Classifier:
         score = np.where(few, 0.0, score).astype(np.float32)
         return labels, score
 
+
+class _cpu_threads:
+    """Runs a block with torch limited to ``count`` intra-op threads (None: unchanged).
+
+    A frame's batch is small (a few hundred clusters x 64 points): on the CPU, torch's thread
+    pool spends more time waking and spinning than computing, measured 17-30x slower with 2
+    threads than with 1 on a busy 2-core machine (conv1d 4->32 on 110 clusters: 25 ms vs 0.7 ms).
+    """
+
+    def __init__(self, torch, count):
+        self.torch, self.count, self.saved = torch, count, None
+
+    def __enter__(self):
+        if self.count is not None:
+            self.saved = self.torch.get_num_threads()
+            if self.saved != self.count:
+                self.torch.set_num_threads(self.count)
+        return self
+
+    def __exit__(self, *exc):
+        if self.saved is not None and self.saved != self.count:
+            self.torch.set_num_threads(self.saved)

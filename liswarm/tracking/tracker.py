@@ -93,6 +93,7 @@ class Tracker:
         self._x = np.zeros((0, k, 3))  # per-axis state: position, velocity, … (rows) × xyz
         self._P = np.zeros((0, k, k))  # covariance shared by the three axes
         self._t = np.zeros(0)  # time of the filter state [s] (last measurement or birth)
+        self._q = np.zeros(0)  # process noise density of each track (scaled by the swarm's motion)
         self._hits = np.zeros(0, np.int64)
         self._misses = np.zeros(0, np.int64)
         self._age = np.zeros(0, np.int64)
@@ -250,7 +251,7 @@ class Tracker:
             rows, cols = np.concatenate([rows[keep], extra_rows]), np.concatenate([cols[keep], extra_cols])
         # exact prediction of each pair to its detection's time, then the real gate
         dt = np.maximum(det_t[cols] - self._t[rows], 0.0)
-        x_e, P_e = self.model.predict(self._x[rows], self._P[rows], dt, cfg.process_noise)
+        x_e, P_e = self.model.predict(self._x[rows], self._P[rows], dt, self._q[rows])
         innov = detections.position[cols] - x_e[:, 0, :]
         d2 = np.einsum("ed,ed->e", innov, innov)
         s = P_e[:, 0, 0] + cfg.measurement_noise_m**2
@@ -270,6 +271,7 @@ class Tracker:
         velocity may differ from its neighbours' (formation transitions: ~0.5 m/s typical).
         """
         cfg = self.config
+        self._q = np.full(len(self._ids), cfg.process_noise)
         if cfg.swarm_radius_m <= 0 or self.model.order < 2 or len(self._ids) < 2:
             return
         anchor = np.flatnonzero(self._confirmed & (self._misses <= cfg.swarm_fresh_frames)
@@ -290,6 +292,10 @@ class Tracker:
         vel = self._x[anchor[safe[use]], 1]  # [U, k, 3]
         vel = np.where(ok[use][:, :, None], vel, np.nan)
         v_nb = np.nanmedian(vel, axis=1)
+        if cfg.swarm_calm_speed_mps > 0:
+            # a holding swarm is calm: less process noise where the neighbours barely move
+            ratio = np.linalg.norm(v_nb, axis=1) / cfg.swarm_calm_speed_mps
+            self._q[use] = cfg.process_noise * np.clip(ratio, cfg.swarm_calm_noise_ratio, 1.0)
         P = self._P[use]
         s = P[:, 1, 1] + cfg.swarm_velocity_noise_mps**2
         gain = P[:, :, 1] / s[:, None]
@@ -330,7 +336,7 @@ class Tracker:
     def _keep(self, keep: np.ndarray) -> None:
         if keep.all():
             return
-        for name in ("_ids", "_x", "_P", "_t", "_hits", "_misses", "_age", "_confirmed", "_votes", "_points",
+        for name in ("_ids", "_x", "_P", "_t", "_q", "_hits", "_misses", "_age", "_confirmed", "_votes", "_points",
                      "_meas", "_meas_t"):
             setattr(self, name, getattr(self, name)[keep])
 
@@ -353,6 +359,7 @@ class Tracker:
         self._x = np.concatenate([self._x, x])
         self._P = np.concatenate([self._P, P0])
         self._t = np.concatenate([self._t, detections.time_s[free]])
+        self._q = np.concatenate([self._q, np.full(count, cfg.process_noise)])
         self._hits = np.concatenate([self._hits, ones])
         self._misses = np.concatenate([self._misses, 0 * ones])
         self._age = np.concatenate([self._age, ones])
