@@ -48,7 +48,7 @@ def run(
 
 def demo(
     drones: int = typer.Option(500, "--drones", help="Drones in the simulated show."),
-    seconds: Optional[float] = typer.Option(None, "--seconds", help="Show length [s] (default 30 on a GPU, 12 on the CPU)."),
+    seconds: float = typer.Option(30.0, "--seconds", help="Show length [s]."),
     birds: int = typer.Option(12, "--birds", help="Birds crossing."),
     faults: bool = typer.Option(True, "--faults/--no-faults", help="Inject drone faults."),
     seed: int = typer.Option(7, "--seed"),
@@ -65,8 +65,6 @@ def demo(
     if drones < 1:
         raise InputError(f"--drones: must be >= 1, got {drones}")
     dev = resolve_device(device)
-    if seconds is None:
-        seconds = 30.0 if dev.startswith("cuda") else 12.0
     _check_positive("--seconds", seconds)
     from liswarm.sim import ScenarioConfig, simulate
 

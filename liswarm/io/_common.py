@@ -195,7 +195,8 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
     if not (frame_period_s > 0 and np.isfinite(frame_period_s)):
         raise InputError(f"frame_period_s: must be a positive number, got {frame_period_s}")
     period = float(frame_period_s)
-    pending: list[tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]] = []
+    # (points, reflectivity, times, per-point bins or None, run starts or None); see `emit`
+    pending: list[tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray | None, np.ndarray | None]] = []
     has_refl = None
     emitted_upto = None  # bins below this were emitted
     late = 0
@@ -213,6 +214,37 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
 
     def boundary(b):  # earliest time of bin b under `bins_of`
         return (np.asarray(b, np.float64) - _BIN_EPS) * period
+
+    def no_boundary_between(lo: np.ndarray, hi: np.ndarray) -> bool:
+        """True when no frame boundary (as `boundary` computes it) lies in any (lo, hi]."""
+        if lo.size == 0:
+            return True
+        if not ((hi - lo) < period).all():
+            return False
+        ks = np.floor(lo * inv_period)[:, None] + np.array([-1.0, 0.0, 1.0, 2.0])
+        bs = (ks - _BIN_EPS) * period
+        return not ((lo[:, None] < bs) & (bs <= hi[:, None])).any()
+
+    def count_below(t: np.ndarray, runs: np.ndarray | None, b):
+        """Points with time < b (scalar or array) in frame-ordered times made of sorted runs.
+
+        Frame-ordered: the points before any frame boundary form a prefix of the array, although
+        the times may step back inside a frame (the padding slots of a Livox package carry times
+        past the next package's start). Each run is sorted, so a binary search per run counts them.
+        """
+        if runs is None:
+            return np.searchsorted(t, b, side="left")
+        ends = runs.tolist()
+        total = np.searchsorted(t[: ends[0]], b, side="left")
+        for a, e in zip(ends, ends[1:] + [t.size]):
+            total = total + np.searchsorted(t[a:e], b, side="left")
+        return total
+
+    def runs_after(runs: np.ndarray | None, cut: int) -> np.ndarray | None:
+        if runs is None:
+            return None
+        rest = runs[runs > cut] - cut
+        return rest if rest.size else None
 
     def frame_of(pts, refl, t, a, b, bin_k):
         nonlocal index, late
@@ -232,24 +264,42 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
         if not pending:
             return
         parts = pending
+        runs = None
         if len(parts) == 1:
-            pts, refl, t, bins = parts[0]
+            pts, refl, t, bins, runs = parts[0]
         else:
             pts = np.concatenate([p[0] for p in parts])
             refl = None if not has_refl else np.concatenate([p[1] for p in parts])
             t = np.concatenate([p[2] for p in parts])
-            ordered = all(p[3] is None for p in parts) and all(
-                parts[i][2][-1] <= parts[i + 1][2][0] for i in range(len(parts) - 1))
+            ordered = all(p[3] is None for p in parts)
+            if ordered:
+                # frame-ordered parts stay so when joined; a step back at a join is allowed like one inside
+                at = np.cumsum([0] + [p[2].size for p in parts])
+                starts = [p[4] + o for p, o in zip(parts, at[:-1].tolist()) if p[4] is not None]
+                for i in range(len(parts) - 1):
+                    last, first = parts[i][2][-1], parts[i + 1][2][0]
+                    if last <= first:
+                        continue
+                    if not (all_finite and no_boundary_between(np.array([first]), np.array([last]))):
+                        ordered = False
+                        break
+                    starts.append(np.array([at[i + 1]], np.int64))
+                if ordered and starts:
+                    runs = np.sort(np.concatenate(starts))
             bins = None if ordered else np.concatenate([bins_of(p[2]) if p[3] is None else p[3] for p in parts])
+            if bins is not None:
+                runs = None
         if bins is None:
             # time-ordered points (the usual recording): frames found by binary search on time
             b0, b1 = int(bins_of(t[:1])[0]), int(bins_of(t[-1:])[0])
             if b1 - b0 < 4096:
-                split = t.size if upto_bin is None else int(np.searchsorted(t, boundary(upto_bin), side="left"))
-                pending = [(pts[split:], None if refl is None else refl[split:], t[split:], None)] if split < t.size else []
+                split = t.size if upto_bin is None else int(count_below(t, runs, boundary(upto_bin)))
+                pending = [(pts[split:], None if refl is None else refl[split:], t[split:], None,
+                            runs_after(runs, split))] if split < t.size else []
                 if split == 0:
                     return
-                edges = np.r_[0, np.searchsorted(t[:split], boundary(np.arange(b0 + 1, b1 + 1)), side="left"), split]
+                below = count_below(t, runs, boundary(np.arange(b0 + 1, b1 + 1)))
+                edges = np.r_[0, np.minimum(below, split), split]
                 for k in np.flatnonzero(edges[1:] > edges[:-1]):
                     yield frame_of(pts, refl, t, int(edges[k]), int(edges[k + 1]), b0 + int(k))
                 return
@@ -260,7 +310,8 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
             refl = None if refl is None else refl[order]
         split = bins.size if upto_bin is None else int(np.searchsorted(bins, upto_bin, side="left"))
         # slices, not masks: the ready part is a prefix of the sorted points
-        pending = [(pts[split:], None if refl is None else refl[split:], t[split:], bins[split:])] if split < bins.size else []
+        pending = [(pts[split:], None if refl is None else refl[split:], t[split:], bins[split:], None)] \
+            if split < bins.size else []
         if split == 0:
             return
         r_bins = bins[:split]
@@ -280,18 +331,30 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
             refl = np.full(t.shape, np.nan, np.float32)
         pts = chunk.points
         # sorted and finite (NaN fails the comparison) within the int64 frame range: no per-point bins
-        ordered = (t.size < 2 or bool((t[1:] >= t[:-1]).all())) and abs(t[0]) * inv_period < _BIN_MAX \
-            and abs(t[-1]) * inv_period < _BIN_MAX
+        runs = None
+        ordered = t.size < 2
+        if not ordered:
+            rising = t[1:] >= t[:-1]
+            ordered = bool(rising.all())
+            if not ordered and chunk.finite:
+                # frame-ordered (steps back that cross no frame boundary): sorted runs, still no bins
+                down = np.flatnonzero(~rising)
+                if down.size <= 4096 and no_boundary_between(t[down + 1], t[down]):
+                    runs = down + 1
+                    ordered = True
+        ends = [0, -1] if runs is None else np.r_[0, runs - 1, runs, t.size - 1]
+        ordered = ordered and bool((np.abs(t[ends]) * inv_period < _BIN_MAX).all())
         if ordered:
             lo, hi = int(bins_of(t[:1])[0]), int(bins_of(t[-1:])[0])
             if emitted_upto is not None and lo < emitted_upto:  # a prefix older than an emitted frame
-                cut = int(np.searchsorted(t, boundary(emitted_upto), side="left"))
+                cut = int(count_below(t, runs, boundary(emitted_upto)))
                 late += cut
                 pts, t = pts[cut:], t[cut:]
                 refl = None if refl is None else refl[cut:]
+                runs = runs_after(runs, cut)
                 if t.size == 0:
                     continue
-            pending.append((pts, refl, t, None))
+            pending.append((pts, refl, t, None, runs))
         else:
             scaled = t * inv_period
             if not (np.abs(scaled) < _BIN_MAX).all():  # rare: drop points without a usable time (NaN, absurd)
@@ -310,7 +373,7 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
                 if t.size == 0:
                     continue
             hi = int(bins.max())
-            pending.append((pts, refl, t, bins))
+            pending.append((pts, refl, t, bins, None))
         # one period of slack for out-of-order packages before a bin is closed
         upto = hi - 1
         if emitted_upto is None or upto > emitted_upto:
