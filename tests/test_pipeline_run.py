@@ -112,3 +112,29 @@ def test_run_bad_config_key(tmp_path, pcd_folder, capsys):
 def test_run_unknown_scenario_parameter(tmp_path, capsys):
     assert main(["run", "sim:drones=5,wings=3", "--out", str(tmp_path / "o"), "--device", "cpu"]) == 2
     assert "wings" in capsys.readouterr().err
+
+
+def test_demo_small_show_writes_outputs_with_truth_metrics(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--drones", "30", "--birds", "2", "--seconds", "1.5", "--out", str(out), "--device", "cpu"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 15
+    for key in ("mota", "motp", "idf1", "id_switches", "hota"):
+        assert key in summary["metrics"]
+    assert summary["fault_match"]["injected"] == 4
+    assert (out / "report.png").stat().st_size > 10_000 and (out / "report.html").is_file()
+    assert "MOTA" in capsys.readouterr().out
+
+
+def test_demo_rejects_bad_values(tmp_path, capsys):
+    assert main(["demo", "--drones", "0", "--out", str(tmp_path / "d")]) == 2
+    assert "--drones" in capsys.readouterr().err
+    assert main(["demo", "--seconds", "-1", "--out", str(tmp_path / "d")]) == 2
+    assert "--seconds" in capsys.readouterr().err
+
+
+def test_run_writes_a_rerun_recording(pcd_folder, tmp_path):
+    pytest.importorskip("rerun")
+    rrd = tmp_path / "run.rrd"
+    assert main(["run", str(pcd_folder), "--out", str(tmp_path / "o"), "--quiet", "--no-report", "--device", "cpu", "--rerun", str(rrd)]) == 0
+    assert rrd.stat().st_size > 1000

@@ -137,7 +137,7 @@ def make_frame(points, reflectivity=None, offset_s=None, *, time_s: float, index
             keep = ~zero
         else:
             keep &= ~zero
-        pts, refl, offs = _select_rows(pts, keep), refl[keep], offs[keep]
+        pts, refl, offs = _drop_rows(keep, pts, refl, offs)
     pts, refl, offs = (_owned(a) for a in (pts, refl, offs))
     return Frame(points=pts, reflectivity=refl, offset_s=offs, time_s=float(time_s), index=int(index),
                  dropped_invalid=invalid + dropped_invalid, dropped_empty=empty + dropped_empty, source=source)
@@ -147,6 +147,31 @@ def _owned(a: np.ndarray) -> np.ndarray:
     """Contiguous and writeable (a view into a read-only file buffer or memmap is copied)."""
     a = np.ascontiguousarray(a)
     return a if a.flags.writeable else a.copy()
+
+
+def _drop_rows(keep: np.ndarray, pts: np.ndarray, *cols: np.ndarray) -> list[np.ndarray]:
+    """``[pts[keep], *(c[keep] for c in cols)]``, copying runs of kept rows as slices when the
+    dropped rows come in a few blocks (a Livox package's padding): a boolean gather costs
+    ~3 ns a row, a slice copy next to nothing."""
+    n = keep.size
+    drop = np.flatnonzero(~keep)
+    if drop.size > 64:
+        gaps = np.count_nonzero(np.diff(drop) > 1) + 1
+        if gaps > 16:
+            return [_select_rows(pts, keep), *(c[keep] for c in cols)]
+    # kept runs: [start, stop) between the dropped blocks
+    cut = np.flatnonzero(np.diff(drop) > 1)
+    starts = np.r_[0, drop[cut] + 1, drop[-1] + 1].tolist() if drop.size else [0]
+    stops = np.r_[drop[0], drop[cut + 1], n].tolist() if drop.size else [n]
+    m = n - drop.size
+    outs = [np.empty((m,) + a.shape[1:], a.dtype) for a in (pts, *cols)]
+    at = 0
+    for a, b in zip(starts, stops):
+        if b > a:
+            for out, src in zip(outs, (pts, *cols)):
+                out[at : at + b - a] = src[a:b]
+            at += b - a
+    return outs
 
 
 def _select_rows(pts: np.ndarray, keep: np.ndarray) -> np.ndarray:

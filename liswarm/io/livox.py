@@ -94,7 +94,7 @@ class _Spacing:
 
     def get(self, device: np.ndarray, ts: np.ndarray, slots: np.ndarray) -> np.ndarray:
         out = np.zeros(ts.shape, np.float64)
-        for dev in np.unique(device):
+        for dev in _distinct(device):
             sel = np.flatnonzero(device == dev)
             key = int(dev)
             if key not in self.known:
@@ -106,6 +106,13 @@ class _Spacing:
                 self.known[key] = float(min(np.median(dt[ok] / slots[order[:-1]][ok]), 1e-3))
             out[sel] = self.known[key]
         return out
+
+
+def _distinct(a: np.ndarray) -> list[int]:
+    """Sorted distinct values; a file of one layout (the usual) costs one comparison pass."""
+    if a.size and bool((a == a[0]).all()):
+        return [int(a[0])]
+    return [int(v) for v in np.unique(a)]
 
 
 def _timestamps_s(path, pk: np.ndarray, offs: np.ndarray) -> np.ndarray:
@@ -140,15 +147,15 @@ def _decode(path, buf, size: int, header: LivoxHeader, offs: np.ndarray, spacing
     dtypes = heads["data_type"].astype(np.int64)
     if major == 1:
         keep = dtypes != _V1_IMU
-        groups = [(t, _V1_TYPES[t], _V1_TYPES[t].slots) for t in np.unique(dtypes[keep])]
+        groups = [(t, _V1_TYPES[t], _V1_TYPES[t].slots) for t in _distinct(dtypes[keep])]
         slots_of = _V1_SLOTS[dtypes]
     else:
         keep = np.ones(offs.size, bool)
         psize = np.where(dtypes == 1, 14, 8)
         slots_of = heads["length"].astype(np.int64) // psize
         keep &= slots_of > 0
-        groups = [(t, _V2_TYPES[t], int(s)) for t in np.unique(dtypes[keep])
-                  for s in np.unique(slots_of[keep & (dtypes == t)])]
+        groups = [(t, _V2_TYPES[t], int(s)) for t in _distinct(dtypes[keep])
+                  for s in _distinct(slots_of[keep & (dtypes == t)])]
     if not keep.any():
         return None
     pkg_time = _timestamps_s(path, heads, offs)

@@ -23,7 +23,7 @@ __all__ = ["STATES", "TABLE_COLUMNS", "Track", "TrackList", "Tracker"]
 STATES = ("tentative", "confirmed", "lost")
 TABLE_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points")
 _NEIGHBOURS = 4  # detections looked up per track before an exact fallback query
-_SWARM_NEIGHBOURS = 8  # nearest confirmed tracks whose velocities form the swarm prior
+_SWARM_NEIGHBOURS = 16  # nearest confirmed tracks whose velocities form the swarm prior
 
 
 @dataclass(slots=True)
