@@ -114,6 +114,7 @@ class TrackConfig:
     swarm_fresh_frames: int = 5  # … seen in the last this many frames
     swarm_calm_speed_mps: float = 0.0  # neighbours slower than this: process noise scaled down (0: off) …
     swarm_calm_noise_ratio: float = 0.2  # … by their speed / swarm_calm_speed_mps, at least this ratio
+    cascade_frames: int = 0  # pair tracks missed fewer frames than this first, then the rest (0: one round)
     new_track_cost: float = 0.0  # pair cost above which a detection rather starts a track (0: gate_sigma² + 3·ln(2σ²))
     clutter_extent_m: float = 0.0  # clusters wider than this, and fragments near them, are clutter (0: off)
     clutter_radius_m: float = 4.0  # … fragments within this distance of a wide cluster
@@ -133,12 +134,15 @@ class FaultConfig:
     drift_window_s: float = 3.0  # without plan: moved drift_m more than its neighbours in this time
     drift_speed_mps: float = 0.6  # with plan: moving off the plan this fast …
     drift_early_m: float = 0.6  # … and already this far off counts before drift_m is reached
+    drift_reclaim_m: float = 0.0  # with plan: a track this close to another planned slot is re-tied to it (0: off)
     freeze_s: float = 3.0  # without plan: stopped this long while neighbours move (or after moving)
     freeze_stop_mps: float = 0.3  # "stopped"
     freeze_move_mps: float = 1.0  # "moving" (plan or neighbours)
     freeze_ratio: float = 0.4  # with plan: own speed below this fraction of the plan's …
     freeze_lag_m: float = 0.3  # … and this far behind its slot
     vanish_frames: int = 8  # missed this many frames while its neighbours are seen
+    vanish_miss_probability: float = 0.0  # … and (1 - own hit rate)^misses below this (0: off; sparse returns: 1e-3)
+    vanish_shadow_m: float = 0.0  # … and no track within this of its line of sight, nearer the sensor (0: off)
     split_radius_m: float = 1.5  # a track born this close to a confirmed one may be a part of it
     split_min_separation_m: float = 0.6  # … and is one once it moved this far from it
     split_window_s: float = 1.5  # … within this time of its birth

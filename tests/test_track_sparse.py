@@ -97,3 +97,137 @@ def test_near_clutter_bad_settings(kw):
 def test_near_clutter_shape_mismatch():
     with pytest.raises(InputError):
         near_clutter(np.zeros((2, 3)), np.zeros((3, 3)), clutter_extent_m=0.8, radius_m=4.0)
+
+
+# ---------------------------------------------------------------- fault knobs for sparse returns
+from liswarm.config import FaultConfig  # noqa: E402
+from liswarm.tracking import FaultDetector, Track  # noqa: E402
+from liswarm.tracking.synthetic import InjectedFault, make_show  # noqa: E402
+
+
+def _vanish_events(show, config):
+    tracker = Tracker(TrackConfig(measurement_noise_m=0.15, max_missed_frames=80, tentative_max_missed=15))
+    detector = FaultDetector(config)
+    events = []
+    for t, det in zip(show.times, show.detections):
+        events += detector.update(tracker.update(det, t), t)
+    return [e for e in events if e.kind == "vanish"]
+
+
+def test_vanish_miss_probability_keeps_sparse_gaps_quiet_but_finds_a_vanish():
+    kw = dict(seconds=10.0, hold_s=60.0, formations=("wall",), miss_rate=0.7, noise_m=0.1, seed=3)
+    quiet = make_show(30, **kw)
+    assert len(_vanish_events(quiet, FaultConfig())) > 0  # 8 missed frames are routine at 30 % hits
+    sparse = FaultConfig(vanish_miss_probability=1e-4)
+    assert _vanish_events(quiet, sparse) == []
+    fault = InjectedFault(4.0, 12, "vanish")
+    show = make_show(30, faults=[fault], **kw)
+    found = _vanish_events(show, sparse)
+    # the track that followed drone 12 before it vanished (nearest to it at 3.5 s)
+    tracker = Tracker(TrackConfig(measurement_noise_m=0.15, max_missed_frames=80, tentative_max_missed=15))
+    for t, det in zip(show.times[:36], show.detections[:36]):
+        out = tracker.step(det, t)
+    truth = show.truth[35]
+    drone = truth["position"][list(truth["id"]).index(12)]
+    own = out["track_id"][np.argmin(np.linalg.norm(out["position"] - drone, axis=1))]
+    assert [e.track_id for e in found] == [own]
+    # rate before the gap ~0.3: (1 - 0.3)^n < 1e-4 needs about 26 missed frames
+    assert 4.0 + 1.0 <= found[0].time_s <= 4.0 + 4.0
+
+
+def test_unlikely_gap_is_the_geometric_tail():
+    detector = FaultDetector(FaultConfig(vanish_miss_probability=1e-3))
+    hits, age, misses = np.array([10, 10, 49, 3]), np.array([60, 70, 50, 130]), np.array([20, 30, 1, 100])
+    expected = (1 - hits / (age - misses)) ** misses < 1e-3
+    expected[2] = True  # always seen before: any miss is improbable
+    np.testing.assert_array_equal(detector._unlikely_gap(hits, age, misses), expected)
+
+
+class _TwoSlots:
+    """A static plan of two slots 1.85 m apart (a neighbour pair of a show)."""
+
+    slots = np.array([[0.0, 150.0, 40.0], [1.85, 150.0, 40.0]])
+
+    def positions(self, t):
+        return self.slots.copy()
+
+
+def _frame(ids, pos, *, misses=None, hits=20, age=20):
+    n = len(ids)
+    return [Track(int(i), "confirmed" if (misses is None or misses[k] == 0) else "lost", np.asarray(p, float),
+                  np.zeros(3), "drone", 1.0, 1, hits, 0 if misses is None else int(misses[k]), age,
+                  np.asarray(p, float)) for k, (i, p) in enumerate(zip(ids, pos))][:n]
+
+
+@pytest.mark.parametrize("reclaim", [0.0, 0.5])
+def test_drift_reclaim_takes_a_hop_onto_a_neighbour_slot_for_an_identity_change(reclaim):
+    cfg = FaultConfig(drift_m=1.5, drift_reclaim_m=reclaim)
+    detector = FaultDetector(cfg, plan=_TwoSlots())
+    slots = _TwoSlots.slots
+    events = []
+    for k in range(20):  # both drones on their slots
+        events += detector.update(_frame([0, 1], slots), 0.1 * k)
+    for k in range(20, 40):  # track 1 gone, track 0 now follows drone 1 (a hop)
+        events += detector.update(_frame([0], slots[1:] + [0.05, 0, 0]), 0.1 * k)
+    drifts = [e for e in events if e.kind == "drift"]
+    assert (len(drifts) == 1) if reclaim == 0 else drifts == []
+
+
+def test_drift_reclaim_still_reports_a_drift_into_open_sky():
+    detector = FaultDetector(FaultConfig(drift_m=1.5, drift_reclaim_m=0.5), plan=_TwoSlots())
+    slots = _TwoSlots.slots
+    events = []
+    for k in range(60):
+        off = max(0.0, 0.1 * k - 2.0) * 1.0  # leaves its slot upwards at 1 m/s from t = 2 s
+        events += detector.update(_frame([0, 1], [slots[0] + [0, 0, off], slots[1]]), 0.1 * k)
+    drifts = [e for e in events if e.kind == "drift"]
+    assert len(drifts) == 1 and drifts[0].track_id == 0 and drifts[0].time_s <= 2.0 + 1.7
+
+
+def test_shadowed_matches_point_to_ray_geometry(rng):
+    detector = FaultDetector(FaultConfig(vanish_shadow_m=0.8))
+    lost = rng.uniform([150, -10, 30], [200, 10, 50], (20, 3))
+    others = np.r_[rng.uniform([100, -10, 30], [220, 10, 50], (300, 3)), lost[:3] * 0.97]  # 3 certain occluders
+    got = detector._shadowed(lost, others)
+    want = np.zeros(len(lost), bool)
+    for i, p in enumerate(lost):  # brute force: cross-product distance to the ray, nearer than p
+        u = p / np.linalg.norm(p)
+        for q in others:
+            t = q @ u
+            if 0 < t < np.linalg.norm(p) - 0.8 and np.linalg.norm(np.cross(q, u)) < 0.8:
+                want[i] = True
+    np.testing.assert_array_equal(got, want)
+    assert want[:3].all() and not want.all()
+    assert not detector._shadowed(lost, np.zeros((0, 3))).any()
+
+
+def _lsa_round(rows, cols, cost, threshold):
+    """Reference max-weight matching of one round: scipy on the dense matrix (non-edges weigh 0)."""
+    from scipy.optimize import linear_sum_assignment
+
+    if len(rows) == 0:
+        return set()
+    ur, uc = np.unique(rows), np.unique(cols)
+    m = np.zeros((len(ur), len(uc)))
+    m[np.searchsorted(ur, rows), np.searchsorted(uc, cols)] = np.minimum(cost - threshold, 0.0)
+    r, c = linear_sum_assignment(m)
+    return {(int(ur[i]), int(uc[j])) for i, j in zip(r, c) if m[i, j] < 0}
+
+
+def test_cascade_assignment_is_two_optimal_rounds(rng):
+    tracker = Tracker(TrackConfig(cascade_frames=3))
+    n_tracks, n_dets = 40, 35
+    tracker._ids = np.arange(n_tracks)
+    tracker._misses = rng.integers(0, 7, n_tracks)
+    pairs = {(int(r), int(c)) for r, c in zip(rng.integers(0, n_tracks, 150), rng.integers(0, n_dets, 150))}
+    rows, cols = (np.array(x) for x in zip(*sorted(pairs)))
+    cost = rng.uniform(-5, 10, len(rows))
+    threshold = tracker._pair_threshold()
+    got = set(zip(*(a.tolist() for a in tracker._assign(rows, cols, cost, n_dets))))
+    fresh = tracker._misses[rows] < 3
+    first = _lsa_round(rows[fresh], cols[fresh], cost[fresh], threshold)
+    taken = {c for _, c in first}
+    left = ~fresh & ~np.isin(cols, list(taken))
+    want = first | _lsa_round(rows[left], cols[left], cost[left], threshold)
+    assert got == want and len(want) > 10
+    assert len({r for r, _ in got}) == len(got) and len({c for _, c in got}) == len(got)

@@ -124,20 +124,22 @@ def make_frame(points, reflectivity=None, offset_s=None, *, time_s: float, index
         if offset_s is not None:
             keep &= np.isfinite(offs)
     invalid = 0 if keep is None else n - int(np.count_nonzero(keep))
-    # (x, y, z) == 0 row by row: compare all at once, then AND the three bytes of each row
-    eq = (pts == 0).view(np.uint8).reshape(n, 3)
-    zero = eq[:, 0] & eq[:, 1]
-    zero &= eq[:, 2]
-    zero = zero.view(bool)
-    if keep is not None:
-        zero &= keep
-    empty = int(np.count_nonzero(zero))
+    empty = 0
+    # no coordinate is 0 (one fast reduction) → no (0, 0, 0) row; Livox frames (`finite`) usually
+    # hold padding rows, so they skip this test
+    if finite or not pts.all():
+        # (x, y, z) == 0 row by row: compare all at once, then AND the three bytes of each row
+        eq = (pts == 0).view(np.uint8).reshape(n, 3)
+        zero = eq[:, 0] & eq[:, 1]
+        zero &= eq[:, 2]
+        zero = zero.view(bool)
+        if keep is not None:
+            zero &= keep
+        empty = int(np.count_nonzero(zero))
+    if empty:
+        keep = ~zero if keep is None else keep & ~zero
     if invalid or empty:
-        if keep is None:
-            keep = ~zero
-        else:
-            keep &= ~zero
-        pts, refl, offs = _drop_rows(keep, pts, refl, offs)
+        pts, refl, offs = _select_rows(pts, keep), refl[keep], offs[keep]
     pts, refl, offs = (_owned(a) for a in (pts, refl, offs))
     return Frame(points=pts, reflectivity=refl, offset_s=offs, time_s=float(time_s), index=int(index),
                  dropped_invalid=invalid + dropped_invalid, dropped_empty=empty + dropped_empty, source=source)
@@ -147,31 +149,6 @@ def _owned(a: np.ndarray) -> np.ndarray:
     """Contiguous and writeable (a view into a read-only file buffer or memmap is copied)."""
     a = np.ascontiguousarray(a)
     return a if a.flags.writeable else a.copy()
-
-
-def _drop_rows(keep: np.ndarray, pts: np.ndarray, *cols: np.ndarray) -> list[np.ndarray]:
-    """``[pts[keep], *(c[keep] for c in cols)]``, copying runs of kept rows as slices when the
-    dropped rows come in a few blocks (a Livox package's padding): a boolean gather costs
-    ~3 ns a row, a slice copy next to nothing."""
-    n = keep.size
-    drop = np.flatnonzero(~keep)
-    if drop.size > 64:
-        gaps = np.count_nonzero(np.diff(drop) > 1) + 1
-        if gaps > 16:
-            return [_select_rows(pts, keep), *(c[keep] for c in cols)]
-    # kept runs: [start, stop) between the dropped blocks
-    cut = np.flatnonzero(np.diff(drop) > 1)
-    starts = np.r_[0, drop[cut] + 1, drop[-1] + 1].tolist() if drop.size else [0]
-    stops = np.r_[drop[0], drop[cut + 1], n].tolist() if drop.size else [n]
-    m = n - drop.size
-    outs = [np.empty((m,) + a.shape[1:], a.dtype) for a in (pts, *cols)]
-    at = 0
-    for a, b in zip(starts, stops):
-        if b > a:
-            for out, src in zip(outs, (pts, *cols)):
-                out[at : at + b - a] = src[a:b]
-            at += b - a
-    return outs
 
 
 def _select_rows(pts: np.ndarray, keep: np.ndarray) -> np.ndarray:
@@ -215,7 +192,9 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
     emitted once a point more than one period past their end has been seen, which tolerates
     packages that arrive slightly out of order (several LiDARs in one file). A point older than
     an emitted frame is dropped and counted in that next frame's `dropped_invalid`. Bins with no
-    points are skipped; `index` counts the frames emitted.
+    points are skipped; `index` counts the frames emitted. Time-ordered chunks (and, for chunks
+    marked `finite`, chunks whose times only step back within a frame) are cut by binary search
+    into slices; other chunks get per-point frame numbers and, if needed, one stable sort.
     """
     if not (frame_period_s > 0 and np.isfinite(frame_period_s)):
         raise InputError(f"frame_period_s: must be a positive number, got {frame_period_s}")
@@ -358,15 +337,15 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
         # sorted and finite (NaN fails the comparison) within the int64 frame range: no per-point bins
         runs = None
         ordered = t.size < 2
-        if not ordered:
-            rising = t[1:] >= t[:-1]
-            ordered = bool(rising.all())
-            if not ordered and chunk.finite:
+        if not ordered and chunk.finite:  # no NaN: a step back is the only way to be unsorted
+            down = np.flatnonzero(t[1:] < t[:-1])
+            ordered = down.size == 0
+            if not ordered and down.size <= 4096 and no_boundary_between(t[down + 1], t[down]):
                 # frame-ordered (steps back that cross no frame boundary): sorted runs, still no bins
-                down = np.flatnonzero(~rising)
-                if down.size <= 4096 and no_boundary_between(t[down + 1], t[down]):
-                    runs = down + 1
-                    ordered = True
+                runs = down + 1
+                ordered = True
+        elif not ordered:
+            ordered = bool((t[1:] >= t[:-1]).all())
         ends = [0, -1] if runs is None else np.r_[0, runs - 1, runs, t.size - 1]
         ordered = ordered and bool((np.abs(t[ends]) * inv_period < _BIN_MAX).all())
         if ordered:

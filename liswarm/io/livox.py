@@ -1,11 +1,12 @@
 """Livox LVX (v1.1, Livox Viewer 1) and LVX2 (v2.0, Livox Viewer 2) recordings, pure NumPy.
 
 The package walk (`liswarm.io.livox_layout`) finds every package with a few NumPy calls per
-run of identical packages; then every package of one layout is decoded at once: a
-sliding-window view of the file gathers the packages into one array that a packed structured
-dtype reads. Each point's time is its package's timestamp plus its slot times the point
-spacing (package interval / slots per package, measured per device). Points are then
-regrouped into frames of ``frame_period_s`` (`liswarm.io._common.reframe`).
+run of identical packages; then every package of one layout is decoded at once: Cartesian
+points through strided views of the file, one per run of adjacent packages; spherical ones
+through a sliding-window gather into one array that a packed structured dtype reads. Each
+point's time is its package's timestamp plus its slot times the point spacing (package
+interval / slots per package, measured per device). Points are then regrouped into frames of
+``frame_period_s`` (`liswarm.io._common.reframe`).
 """
 
 from __future__ import annotations
@@ -54,31 +55,31 @@ def _cartesian_points(base: np.ndarray, offs: np.ndarray, ptype: _PointType, slo
     """Points [N, 3] float32 [m] and reflectivity [N] float32 of Cartesian packages at byte `offs`.
 
     Rows in package, slot, return order. Packages that follow each other in the file (a run at the
-    package stride) are read as one strided view straight from the file: their coordinate bytes
-    are copied into an aligned integer array (NumPy converts unaligned 14-byte-strided int32 ~3x
-    slower than aligned ones), then one multiply scales the lot to metres.
+    package stride) are read as strided views straight from the file, one per axis: three
+    int → float multiplies per run, no gathered copy of the records first (that copy plus an
+    aligned multiply costs more than NumPy's buffered unaligned conversion). Same arithmetic as
+    the structured-dtype decode (`_slot_points`), so the same float32 values.
     """
     coord = ptype.dtype["x0"]  # <i4 (mm) or <i2 (cm)
     ret_size = ptype.dtype.itemsize // ptype.returns  # bytes of one return (x, y, z, refl[, tag])
     refl_at = ptype.dtype.fields["refl0"][1]
     per_pkg = slots * ptype.returns
     n = offs.size * per_pkg
-    raw = np.empty((n, 3), coord.newbyteorder("="))
+    xyz = np.empty((n, 3), np.float32)
     refl = np.empty(n, np.float32)
-    raw_items = raw.view(np.dtype((np.void, 3 * coord.itemsize))).reshape(n)
-    item = np.dtype((np.void, 3 * coord.itemsize))
-    shape_strides = (package_size, ptype.dtype.itemsize, ret_size)
+    scale = np.float32(ptype.scale)
+    strides = (package_size, ptype.dtype.itemsize, ret_size)
     cuts = np.flatnonzero(np.diff(offs) != package_size) + 1
-    starts, ends = np.r_[0, cuts].tolist(), np.r_[cuts, offs.size].tolist()
+    starts, ends = [0] + cuts.tolist(), cuts.tolist() + [offs.size]
     for a, b in zip(starts, ends):
         at = int(offs[a]) + head_size
         shape = (b - a, slots, ptype.returns)
         rows = slice(a * per_pkg, b * per_pkg)
-        raw_items[rows].reshape(shape)[...] = np.ndarray(shape, item, buffer=base, offset=at, strides=shape_strides)
-        refl[rows].reshape(shape)[...] = np.ndarray(shape, np.uint8, buffer=base, offset=at + refl_at,
-                                                    strides=shape_strides)
-    xyz = np.empty((n, 3), np.float32)
-    np.multiply(raw, np.float32(ptype.scale), out=xyz, casting="unsafe")
+        out = xyz[rows].reshape(shape + (3,))
+        for axis in range(3):
+            src = np.ndarray(shape, coord, buffer=base, offset=at + axis * coord.itemsize, strides=strides)
+            np.multiply(src, scale, out=out[..., axis], casting="unsafe")
+        refl[rows].reshape(shape)[...] = np.ndarray(shape, np.uint8, buffer=base, offset=at + refl_at, strides=strides)
     return xyz, refl
 
 
@@ -181,8 +182,11 @@ def _decode(path, buf, size: int, header: LivoxHeader, offs: np.ndarray, spacing
             g_xyz, g_refl = g_xyz.reshape(-1, 3), g_refl.reshape(-1)
         else:
             g_xyz, g_refl = _cartesian_points(base, sel_offs, ptype, slots, hdr_dtype.itemsize, pk_dtype.itemsize)
-        g_t = np.multiply.outer(step_all[sel], np.arange(slots, dtype=np.float64))
-        g_t += pkg_time[sel][:, None]
+        step = step_all[sel]
+        if step.size and bool((step == step[0]).all()):  # one device (the usual): one row of slot times
+            g_t = pkg_time[sel][:, None] + step[0] * np.arange(slots, dtype=np.float64)[None, :]
+        else:
+            g_t = pkg_time[sel][:, None] + step[:, None] * np.arange(slots, dtype=np.float64)[None, :]
         if ptype.returns > 1:
             g_t = np.repeat(g_t, ptype.returns, axis=1)
         if len(groups) == 1:  # one layout (the usual file): already in file order
@@ -193,13 +197,16 @@ def _decode(path, buf, size: int, header: LivoxHeader, offs: np.ndarray, spacing
         xyz[rows] = g_xyz
         refl[rows] = g_refl
         times[rows] = g_t.reshape(-1)
-    if extrinsics and any(d.extrinsic_enable for d in header.devices):
+    applied = extrinsics and any(d.extrinsic_enable for d in header.devices)
+    if applied:
         dev_all = np.repeat(device, count_of)
         empty = (xyz == 0).all(axis=1)  # no-return rows stay (0, 0, 0) so frames drop and count them
         _apply_extrinsics(xyz, dev_all, header.devices)
         xyz[empty] = 0.0
-    # integer coordinates times a scale, finite extrinsics, u64 or UTC package times: all finite
-    return Chunk(points=xyz, reflectivity=refl, time_s=times, finite=True)
+    # integer coordinates times a scale and u64 or UTC package times are finite; finite but huge
+    # extrinsics can still overflow float32, so then the frames check
+    finite = not applied or bool(np.isfinite(xyz).all())
+    return Chunk(points=xyz, reflectivity=refl, time_s=times, finite=finite)
 
 
 def _slot_points(pts: np.ndarray, ptype: _PointType) -> tuple[np.ndarray, np.ndarray]:

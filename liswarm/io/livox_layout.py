@@ -231,9 +231,9 @@ def _frame_packages(path, buf, base: np.ndarray, start: int, end: int, major: in
         stride = _package_size(path, buf, p, end, major)
         k = (end - p) // stride
         if k > 1:
-            keys = np.lib.stride_tricks.as_strided(base[p + tail :], shape=(k, width), strides=(stride, 1),
-                                                   writeable=False)
-            same = (keys == keys[0]).all(axis=1)
+            # the key bytes of each package as one opaque item (np.ndarray: ~10x less overhead than as_strided)
+            keys = np.ndarray((k,), np.dtype((np.void, width)), buffer=base, offset=p + tail, strides=(stride,))
+            same = keys == keys[0]
             m = k if same.all() else int(np.argmin(same))
         else:
             m = 1

@@ -206,7 +206,11 @@ def load_pcd(path) -> Cloud:
     """
     path = Path(path)
     raw, start_hint = _read_aligned(path)
-    head, start, time_s = _parse_header(path, raw[start_hint : start_hint + _HEADER_MAX].tobytes())
+    first = raw[start_hint : start_hint + 4096].tobytes()  # the header, nearly always
+    data = first.find(b"\nDATA")
+    if data < 0 or first.find(b"\n", data + 1) < 0:
+        first = raw[start_hint : start_hint + _HEADER_MAX].tobytes()
+    head, start, time_s = _parse_header(path, first)
     start += start_hint
     dtype, names, counts = _dtype(path, head)
     points = _point_count(path, head)

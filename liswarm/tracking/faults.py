@@ -133,7 +133,8 @@ class FaultDetector:
         events += self._vanish(a, rows, t)
         events += self._split(a, rows, t)
         self._prev = {"track_id": a["track_id"], "state": a["state"], "misses": a["misses"],
-                      "position": a["position"], "label": a["label"], "hits": a["hits"], "rows": rows}
+                      "position": a["position"], "label": a["label"], "hits": a["hits"], "age": a["age"],
+                      "rows": rows}
         self.events += events
         return events
 
@@ -228,7 +229,12 @@ class FaultDetector:
         if gone.any():
             rows = prev["rows"][gone]
             due = (prev["state"][gone] == "lost") & (prev["label"][gone] != "bird") & ~self._raised["vanish"][rows] \
-                & (prev["hits"][gone] >= self.config.vanish_frames)
+                & (prev["hits"][gone] >= self.config.vanish_frames) \
+                & self._unlikely_gap(prev["hits"][gone], prev["age"][gone], prev["misses"][gone] + 1)
+            if self.config.vanish_shadow_m > 0 and due.any():
+                where = np.flatnonzero(due)
+                due[where] = ~self._shadowed(prev["position"][gone][where], prev["position"][~gone]
+                                             if (~gone).any() else np.zeros((0, 3)))
             sub = {k: prev[k][gone] for k in ("track_id", "position")}
             events = self._raise("vanish", sub, rows, due, t, lambda i: "track deleted while unseen")
             for track_id, row in zip(prev["track_id"][gone].tolist(), rows.tolist()):
@@ -368,8 +374,10 @@ class FaultDetector:
         count = len(rows)
         cond = np.zeros(count, bool)
         off = np.full(count, np.nan)
+        tied = self._plan_slot[rows] >= 0 if plan_pos is not None else np.zeros(count, bool)
+        if tied.any() and cfg.drift_reclaim_m > 0:
+            self._reclaim_slots(a, rows, np.flatnonzero(tied), plan_pos)
         slot = self._plan_slot[rows]
-        tied = slot >= 0 if plan_pos is not None else np.zeros(count, bool)
         if tied.any():
             r = a["position"][tied] - plan_pos[slot[tied]]
             rv = a["velocity"][tied] - plan_vel[slot[tied]]
@@ -398,6 +406,39 @@ class FaultDetector:
                 off[cand] = rel
                 cond[cand] = (rel > cfg.drift_m) & (spread < 0.25 * cfg.drift_m)
         return cond, lambda i: f"{off[i]:.2f} m off its {'plan' if tied[i] else 'steady motion'}"
+
+    def _reclaim_slots(self, a, rows, tied, plan_pos) -> None:
+        """Re-ties a track that sits on another planned slot than its own to that slot.
+
+        With sparse returns a track can hop onto a neighbour drone; it then is ``spacing`` off its
+        own slot yet exactly on another one: that is an identity change, not a drift. A track
+        seen this frame, farther than ``drift_early_m`` from its slot and within
+        ``drift_reclaim_m`` of another one, takes the other (whose old track, if any, is untied
+        and claims a slot afresh).
+        """
+        cfg = self.config
+        seen = tied[a["misses"][tied] == 0]
+        if len(seen) == 0:
+            return
+        own = self._plan_slot[rows[seen]]
+        off = np.linalg.norm(a["position"][seen] - plan_pos[own], axis=1)
+        seen, own = seen[off > cfg.drift_early_m], own[off > cfg.drift_early_m]
+        if len(seen) == 0:
+            return
+        dist, near = cKDTree(plan_pos).query(a["position"][seen], distance_upper_bound=cfg.drift_reclaim_m)
+        hop = np.isfinite(dist) & (near != own)
+        if not hop.any():
+            return
+        # one track per slot: the nearest claimant wins
+        order = np.argsort(dist[hop])
+        movers, targets, old = seen[hop][order], near[hop][order], own[hop][order]
+        _, first = np.unique(targets, return_index=True)
+        movers, targets, old = movers[first], targets[first], old[first]
+        holder = np.isin(self._plan_slot, targets)
+        self._plan_slot[holder] = -1
+        self._plan_taken[old] = False
+        self._plan_slot[rows[movers]] = targets
+        self._plan_taken[targets] = True
 
     def _freeze(self, a, rows, t, plan_pos, plan_vel):
         cfg = self.config
@@ -464,14 +505,52 @@ class FaultDetector:
         cfg = self.config
         # a track seen at least as often as it is now missed was no flicker
         cand = np.flatnonzero((a["state"] == "lost") & (a["misses"] >= cfg.vanish_frames) & (a["label"] != "bird")
-                              & (a["hits"] >= cfg.vanish_frames) & ~self._raised["vanish"][rows])
+                              & (a["hits"] >= cfg.vanish_frames) & ~self._raised["vanish"][rows]
+                              & self._unlikely_gap(a["hits"], a["age"], a["misses"]))
         if len(cand) == 0:
             return []
-        seen = (a["misses"] == 0).astype(np.float64)[:, None]
+        if cfg.vanish_miss_probability > 0:  # sparse returns: a neighbour is "seen" while its gap is ordinary
+            seen = (~self._unlikely_gap(a["hits"], a["age"], a["misses"])).astype(np.float64)[:, None]
+        else:
+            seen = (a["misses"] == 0).astype(np.float64)[:, None]
         share = self._neighbour_median(a, cand, seen)[:, 0]  # median of 0/1: most neighbours seen?
         due = np.zeros(len(rows), bool)
         due[cand] = np.isnan(share) | (share >= 0.5)
+        if cfg.vanish_shadow_m > 0 and due.any():
+            where = np.flatnonzero(due)
+            due[where] = ~self._shadowed(a["position"][where], a["position"])
         return self._raise("vanish", a, rows, due, t, lambda i: f"unseen for {a['misses'][i]} frames")
+
+    def _shadowed(self, lost: np.ndarray, others: np.ndarray) -> np.ndarray:
+        """Whether another track sits in front of each lost one on its line of sight.
+
+        The sensor is at the origin (DESIGN.md); a track nearer to it by more than
+        ``vanish_shadow_m`` and within ``vanish_shadow_m`` of the ray to a lost track hides that
+        track (a drone behind a drone returns nothing): its silence is no vanish.
+        """
+        r = self.config.vanish_shadow_m
+        if len(lost) == 0 or len(others) == 0:
+            return np.zeros(len(lost), bool)
+        rng = np.linalg.norm(lost, axis=1)
+        u = lost / np.maximum(rng, 1e-9)[:, None]
+        along = others @ u.T  # [others, lost]
+        perp2 = np.einsum("od,od->o", others, others)[:, None] - along**2
+        front = (along > 0) & (along < rng[None, :] - r) & (perp2 < r * r)
+        return front.any(axis=0)
+
+    def _unlikely_gap(self, hits, age, misses) -> np.ndarray:
+        """Whether a run of ``misses`` frames is improbable for a track seen ``hits`` of ``age`` frames.
+
+        With sparse returns (a far drone hit every few frames) long gaps are normal: the run only
+        counts when (1 - rate)^misses < ``vanish_miss_probability`` (0: every run counts), rate
+        being the track's hit rate before this gap, hits / (age - misses).
+        """
+        p = self.config.vanish_miss_probability
+        if p <= 0:
+            return np.ones(len(hits), bool)
+        seen_span = np.asarray(age, np.float64) - np.asarray(misses, np.float64)  # before this gap
+        rate = np.clip(np.asarray(hits, np.float64) / np.maximum(seen_span, 1.0), 1e-6, 1.0)
+        return np.asarray(misses, np.float64) * np.log1p(-np.minimum(rate, 1 - 1e-12)) < np.log(p)
 
     def _split(self, a, rows, t) -> list[FaultEvent]:
         cfg = self.config

@@ -149,8 +149,7 @@ class Tracker:
         rows, cols, x_e, P_e, innov, cost = self._gate(detections)
         track_idx, det_idx = np.zeros(0, np.int64), np.zeros(0, np.int64)
         if len(rows):
-            track_idx, det_idx = assign_components(rows, cols, cost, len(self._ids), len(detections),
-                                                   threshold=self._pair_threshold())
+            track_idx, det_idx = self._assign(rows, cols, cost, len(detections))
             edge = self._edge_lookup(rows, cols, track_idx, det_idx)
             self._correct(track_idx, x_e[edge], P_e[edge], innov[edge], det_t[det_idx])
         # lifecycle of the existing tracks
@@ -301,6 +300,25 @@ class Tracker:
         gain = P[:, :, 1] / s[:, None]
         self._x[use] += gain[:, :, None] * (v_nb - self._x[use, 1])[:, None, :]
         self._P[use] = P - gain[:, :, None] * P[:, None, 1, :]
+
+    def _assign(self, rows, cols, cost, det_count):
+        """Optimal assignment of the gated pairs; with ``cascade_frames`` in two rounds.
+
+        The cascade first pairs tracks seen within the last ``cascade_frames`` frames (precise
+        predictions), then the longer-coasting ones with the detections left: a track unseen for
+        a second cannot take a detection that a freshly seen neighbour explains.
+        """
+        threshold = self._pair_threshold()
+        count = len(self._ids)
+        if self.config.cascade_frames <= 0:
+            return assign_components(rows, cols, cost, count, det_count, threshold=threshold)
+        fresh = self._misses[rows] < self.config.cascade_frames
+        t1, d1 = assign_components(rows[fresh], cols[fresh], cost[fresh], count, det_count, threshold=threshold)
+        left = ~fresh & ~np.isin(cols, d1)
+        t2, d2 = assign_components(rows[left], cols[left], cost[left], count, det_count, threshold=threshold)
+        track_idx, det_idx = np.concatenate([t1, t2]), np.concatenate([d1, d2])
+        order = np.argsort(track_idx, kind="stable")
+        return track_idx[order], det_idx[order]
 
     def _pair_threshold(self) -> float:
         """Cost above which leaving a track and a detection unpaired is better than pairing them.
