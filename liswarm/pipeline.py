@@ -98,7 +98,7 @@ class SwarmPipeline:
             score=np.asarray(scores, np.float64)[keep],
             cluster=np.arange(clusters.cluster_count)[keep],
         )
-        tracks = self.tracker.update(detections, frame.time_s)
+        tracks = self.tracker.update(detections, frame.time_s, frame=frame.index)
         timings["track"] = (time.perf_counter() - t0) * 1e3
 
         # 8. fault events: fall, drift, freeze, vanish, split

@@ -131,7 +131,10 @@ def run_pipeline(
 
     hyps = np.concatenate(hyp_rows) if hyp_rows else np.zeros((0, 5))
     labels = np.concatenate(hyp_labels) if hyp_labels else np.zeros(0, dtype=object)
-    _write_trajectories(out / "trajectories.csv", hyps, labels, frame_times, config)
+    # the offline table: coasting rows, tentative frames of tracks later confirmed, gaps between
+    # detections on straight lines; then Gaussian-smoothed into trajectories.csv (paper §3.3)
+    offline = _offline_tracks(pipeline.tracker)
+    trajectories = _write_trajectories(out / "trajectories.csv", offline, config)
 
     summary = {
         "input": source.description,
@@ -149,7 +152,9 @@ def run_pipeline(
         "config": config.to_dict(),
     }
     if source.truth is not None:
-        summary["metrics"] = _track_metrics(source.truth, hyps, labels)
+        # exported trajectories (the offline product) and the live filter state (tracks.csv)
+        summary["metrics"] = _track_metrics(source.truth, _trajectory_rows(trajectories))
+        summary["metrics_live"] = _track_metrics(source.truth, _live_rows(hyps, labels))
     if source.faults is not None:
         summary["fault_match"] = _fault_metrics(source.faults, fault_events)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
@@ -187,43 +192,53 @@ def _json_default(value):
     return str(value)
 
 
-def _write_trajectories(path: Path, hyps: np.ndarray, labels: np.ndarray, frame_times: list[float], config: Config):
-    """Exported trajectories: gaps interpolated, then Gaussian-smoothed (paper §3.3)."""
+def _offline_tracks(tracker) -> dict:
+    """The tracker's whole-run table (``fill_gaps``), bird tracks (by majority label) left out."""
+    table = tracker.table(fill_gaps=True)
+    ids = np.asarray(table["track_id"]).astype(np.int64)
+    bird = np.asarray(table["label"]).astype(str) == "bird"
+    if len(ids):
+        uid, inv = np.unique(ids, return_inverse=True)
+        bird_share = np.bincount(inv, weights=bird.astype(float)) / np.bincount(inv)
+        keep = bird_share[inv] <= 0.5
+    else:
+        keep = np.zeros(0, bool)
+    return {k: np.asarray(v)[keep] for k, v in table.items()}
+
+
+def _write_trajectories(path: Path, table: dict, config: Config) -> dict:
+    """Writes the smoothed trajectories; returns them (frame, track_id, x, y, z, time_s)."""
     from liswarm.tracking.trajectory import export_trajectories
 
-    times = np.asarray(frame_times)
-    frame_index = hyps[:, 0].astype(int)
-    rows = {
-        "frame": frame_index,
-        "time_s": np.interp(frame_index, np.arange(len(times)), times) if len(times) else np.zeros(0),
-        "track_id": hyps[:, 1].astype(int),
-        "x": hyps[:, 2],
-        "y": hyps[:, 3],
-        "z": hyps[:, 4],
-    }
-    smooth = export_trajectories(rows, sigma_frames=config.track.smoothing_sigma_frames)
+    rows = {k: np.asarray(table[k]) for k in ("time_s", "frame", "track_id", "x", "y", "z")}
+    rows["frame"] = rows["frame"].astype(np.int64)
+    rows["track_id"] = rows["track_id"].astype(np.int64)
+    smooth = export_trajectories(rows, sigma_frames=config.track.smoothing_sigma_frames) if len(rows["frame"]) else rows
     cols = ("time_s", "frame", "track_id", "x", "y", "z")
-    with CsvTable(path, cols) as table:
+    with CsvTable(path, cols) as table_csv:
         if len(smooth["frame"]):
-            table.append(**{c: smooth[c] for c in cols})
+            table_csv.append(**{c: smooth[c] for c in cols})
+    return smooth
 
 
-def _track_metrics(truth: dict, hyps: np.ndarray, labels: np.ndarray) -> dict:
-    """MOT metrics of drone tracks against the simulator's drones in view."""
+def _track_metrics(truth: dict, rows: dict) -> dict:
+    """MOT metrics of drone tracks (rows: frame, id, x, y, z) against the drones the sensor saw
+    (`liswarm.eval.truth.observed_drones`)."""
     from liswarm.eval.mot import score_tracks
+    from liswarm.eval.truth import observed_drones
 
-    kind = np.asarray(truth["kind"]).astype(str)
-    keep = kind == "drone"
-    if "in_fov" in truth:
-        keep &= np.asarray(truth["in_fov"]).astype(bool)
-    gt = {"frame": np.asarray(truth["frame"])[keep].astype(int), "id": np.asarray(truth["object_id"])[keep].astype(int)}
-    for axis in "xyz":
-        gt[axis] = np.asarray(truth[axis], np.float64)[keep]
+    return score_tracks(observed_drones(truth), rows)
+
+
+def _live_rows(hyps: np.ndarray, labels: np.ndarray) -> dict:
     drone = np.asarray(labels).astype(str) != "bird"
-    hyp = {"frame": hyps[drone, 0].astype(int), "id": hyps[drone, 1].astype(int)}
-    for j, axis in enumerate("xyz"):
-        hyp[axis] = hyps[drone, 2 + j]
-    return score_tracks(gt, hyp)
+    return {"frame": hyps[drone, 0].astype(int), "id": hyps[drone, 1].astype(int),
+            "x": hyps[drone, 2], "y": hyps[drone, 3], "z": hyps[drone, 4]}
+
+
+def _trajectory_rows(traj: dict) -> dict:
+    return {"frame": np.asarray(traj["frame"]).astype(int), "id": np.asarray(traj["track_id"]).astype(int),
+            "x": np.asarray(traj["x"], float), "y": np.asarray(traj["y"], float), "z": np.asarray(traj["z"], float)}
 
 
 def _fault_metrics(injected: list, detected: list) -> dict:
