@@ -15,7 +15,7 @@ import tempfile
 
 import numpy as np
 
-from liswarm.config import Config
+from liswarm.config import Config, load_config
 from liswarm.runner import run_pipeline
 from liswarm.sim import ScenarioConfig, TargetSpec, simulate, simulate_targets
 from liswarm.sources import Source
@@ -71,10 +71,11 @@ def main():
     ap.add_argument("--rmse-drones", type=int, default=100)
     ap.add_argument("--rmse-seconds", type=float, default=5.0)
     ap.add_argument("--fault-free-seconds", type=float, default=600.0)
+    ap.add_argument("--config", default="show", help="TOML file or preset name ('' = the defaults)")
     ap.add_argument("--space", default=None, help="override cluster.space (metric | angular)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    config = Config()
+    config = load_config(args.config or None)
     if args.space:
         config.cluster.space = args.space
 

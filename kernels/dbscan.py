@@ -9,6 +9,10 @@ eps^2 are re-tested in float64 from the float32 coordinates, the arithmetic scik
 near-ties are decided the same way. (On CUDA the compiler may fuse that float64 sum into FMAs;
 this can only matter for a squared distance within one float64 ulp of eps^2 that is not exactly
 representable, a case random or grid-aligned data does not produce.)
+
+The sorted-cell kernels also use octant sub-cells (diagonal < eps; see liswarm/stages/cluster.py):
+parent -1 marks a non-core point, a dense sub-cell's points are hooked to its first sorted point,
+and the union pass handles a sub-cell's core points as one block.
 """
 
 import warp as wp
@@ -53,12 +57,13 @@ def _find_root(parent: wp.array(dtype=wp.int32), i: int):
 @wp.func
 def _union(parent: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32), a: int, b: int):
     # hook the root of larger input index under the smaller: every final root is the point of
-    # smallest input index in its set, whatever order the threads run in
+    # smallest input index in its set, whatever order the threads run in; returns a root the
+    # merged set had (a point that stays in the set: a cheap same-set witness for the caller)
     while True:
         ra = _find_root(parent, a)
         rb = _find_root(parent, b)
         if ra == rb:
-            return
+            return ra
         lo = ra
         hi = rb
         if order[rb] < order[ra]:
@@ -66,7 +71,7 @@ def _union(parent: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32), a:
             hi = ra
         old = wp.atomic_cas(parent, hi, hi, lo)
         if old == hi:
-            return
+            return lo
         # hi was hooked meanwhile; old is its current parent (read atomically), continue from there
         a = lo
         b = old
@@ -199,50 +204,44 @@ def scatter_to_input_order(
     count: wp.array(dtype=wp.int32),
     # outputs
     core_out: wp.array(dtype=wp.int32),  # [n] input order
-    root_out: wp.array(dtype=wp.int32),  # [n] input order
-    flag_out: wp.array(dtype=wp.int32),  # [n] input order: 1 where a cluster's smallest core index sits
+    flag_out: wp.array(dtype=wp.int32),  # [n] input order, zeroed before: 1 where a cluster's smallest core index sits
 ):
     t = wp.tid()
     if t >= count[0]:
-        # rows past the count (a capacity-wide launch): no cluster starts there
-        core_out[t] = 0
-        root_out[t] = -1
-        flag_out[t] = 0
+        core_out[t] = 0  # rows past the count (a capacity-wide launch)
         return
     i = order[t]
     c = core[t]
-    r = root[t]
     core_out[i] = c
-    root_out[i] = r
-    f = 0
-    if c != 0 and r == i:
-        f = 1
-    flag_out[i] = f
+    # only roots are written: the flags are sparse, the zeroing memset is coalesced
+    if c != 0 and root[t] == i:
+        flag_out[i] = 1
 
 
 @wp.kernel
 def write_cluster_labels(
-    root: wp.array(dtype=wp.int32),
-    rank: wp.array(dtype=wp.int32),  # exclusive scan of the root flags
+    root: wp.array(dtype=wp.int32),  # [n] sorted order: input index of the cluster root, -1 = noise
+    order: wp.array(dtype=wp.int32),
+    rank: wp.array(dtype=wp.int32),  # input order: exclusive scan of the root flags
     flag: wp.array(dtype=wp.int32),
     count: wp.array(dtype=wp.int32),  # [1] points (threads beyond it return)
     # outputs
-    labels_out: wp.array(dtype=wp.int32),  # [n] cluster number, -1 = noise
+    labels_out: wp.array(dtype=wp.int32),  # [n] input order: cluster number, -1 = noise
     cluster_count_out: wp.array(dtype=wp.int32),  # [1]
 ):
-    i = wp.tid()
+    t = wp.tid()
     n = count[0]
-    if i >= n:
-        if i == 0:
+    if t >= n:
+        if t == 0:
             cluster_count_out[0] = 0  # an empty frame
         return
-    r = root[i]
+    r = root[t]
     label = int(-1)
     if r >= 0:
         label = rank[r]
-    labels_out[i] = label
-    if i == n - 1:
-        cluster_count_out[0] = rank[i] + flag[i]
+    labels_out[order[t]] = label
+    if t == n - 1:
+        cluster_count_out[0] = rank[n - 1] + flag[n - 1]
 
 
 @wp.kernel
@@ -302,6 +301,7 @@ def compute_cell_keys(
     count: wp.array(dtype=wp.int32),
     cell_width: float,  # eps plus the rounding margin [m]; |coordinate| / width < 2^(bits-1) - 4
     bits: int,  # key bits per axis
+    shift: int,  # 3: the low key bits hold the point's octant sub-cell (side cell_width / 2); 0: none
     # outputs
     keys_out: wp.array(dtype=wp.int64),  # [2n] (radix sort scratch)
     index_out: wp.array(dtype=wp.int32),  # [2n]
@@ -310,13 +310,22 @@ def compute_cell_keys(
     index_out[i] = i
     if i >= count[0]:
         # rows past the count sort last: all key bits set, a pattern no cell in range has
-        keys_out[i] = (wp.int64(1) << wp.int64(3 * bits)) - wp.int64(1)
+        keys_out[i] = (wp.int64(1) << wp.int64(3 * bits + shift)) - wp.int64(1)
         return
     p = points[i]
     ix = int(wp.floor(p[0] / cell_width))
     iy = int(wp.floor(p[1] / cell_width))
     iz = int(wp.floor(p[2] / cell_width))
-    keys_out[i] = _pack_cell(ix, iy, iz, bits)
+    key = _pack_cell(ix, iy, iz, bits)
+    if shift > 0:
+        # the octant within the cell; clamped so a rounding near a face never changes the cell
+        # (the wrapper's sub-cell diagonal margin covers such a point being a hair outside)
+        h = cell_width * 0.5
+        ox = wp.clamp(int(wp.floor(p[0] / h)) - 2 * ix, 0, 1)
+        oy = wp.clamp(int(wp.floor(p[1] / h)) - 2 * iy, 0, 1)
+        oz = wp.clamp(int(wp.floor(p[2] / h)) - 2 * iz, 0, 1)
+        key = (key << wp.int64(3)) | wp.int64(ox * 4 + oy * 2 + oz)
+    keys_out[i] = key
 
 
 @wp.kernel
@@ -325,24 +334,32 @@ def gather_points_by_key(
     index: wp.array(dtype=wp.int32),  # [n] input index per sorted key
     points: wp.array(dtype=wp.vec3),
     count: wp.array(dtype=wp.int32),
+    shift: int,  # key bits below the cell key (the octant)
     # outputs
     sorted_out: wp.array(dtype=wp.vec3),
     order_out: wp.array(dtype=wp.int32),
     cell_start_out: wp.array(dtype=wp.int32),  # [n] 1 where a cell's run begins
+    sub_start_out: wp.array(dtype=wp.int32),  # [n] 1 where a sub-cell's run begins
 ):
     t = wp.tid()
     if t >= count[0]:
         cell_start_out[t] = 0
+        sub_start_out[t] = 0
         return
     i = index[t]
     sorted_out[t] = points[i]
     order_out[t] = i
     s = 0
+    u = 0
     if t == 0:
         s = 1
+        u = 1
     elif keys[t] != keys[t - 1]:
-        s = 1
+        u = 1
+        if (keys[t] >> wp.int64(shift)) != (keys[t - 1] >> wp.int64(shift)):
+            s = 1
     cell_start_out[t] = s
+    sub_start_out[t] = u
 
 
 @wp.kernel
@@ -350,11 +367,16 @@ def list_cells(
     keys: wp.array(dtype=wp.int64),  # [n] sorted
     cell_start: wp.array(dtype=wp.int32),
     cell_id: wp.array(dtype=wp.int32),  # [n] inclusive scan of cell_start (cell number + 1)
+    sub_start: wp.array(dtype=wp.int32),
+    sub_id: wp.array(dtype=wp.int32),  # [n] inclusive scan of sub_start (sub-cell number + 1)
     count: wp.array(dtype=wp.int32),
+    shift: int,  # key bits below the cell key
     # outputs
     cell_key_out: wp.array(dtype=wp.int64),  # [cells] key of each occupied cell, ascending
     cell_begin_out: wp.array(dtype=wp.int32),  # [cells] first sorted point of the cell
     cell_end_out: wp.array(dtype=wp.int32),  # [cells] one past its last
+    sub_begin_out: wp.array(dtype=wp.int32),  # [sub-cells] first sorted point
+    sub_end_out: wp.array(dtype=wp.int32),  # [sub-cells] one past its last
 ):
     t = wp.tid()
     n = count[0]
@@ -362,12 +384,19 @@ def list_cells(
         return
     c = cell_id[t] - 1
     if cell_start[t] != 0:
-        cell_key_out[c] = keys[t]
+        cell_key_out[c] = keys[t] >> wp.int64(shift)
         cell_begin_out[c] = t
+    u = sub_id[t] - 1
+    if sub_start[t] != 0:
+        sub_begin_out[u] = t
     if t == n - 1:
         cell_end_out[c] = n
-    elif cell_start[t + 1] != 0:
-        cell_end_out[c] = t + 1
+        sub_end_out[u] = n
+    else:
+        if cell_start[t + 1] != 0:
+            cell_end_out[c] = t + 1
+        if sub_start[t + 1] != 0:
+            sub_end_out[u] = t + 1
 
 
 @wp.kernel
@@ -382,14 +411,14 @@ def find_neighbor_runs(
     # outputs
     runs_out: wp.array2d(dtype=wp.vec2i),  # [cells, 9] sorted-point ranges [begin, end)
 ):
-    t = wp.tid()
+    # a thread per occupied cell (threads past the cell count return): no idle lanes
+    c = wp.tid()
     n = count[0]
-    if t >= n:
-        return
-    if cell_start[t] == 0:
+    if n <= 0:
         return
     cells = cell_id[n - 1]
-    c = cell_id[t] - 1
+    if c >= cells:
+        return
     key = cell_key[c]
     offset = 1 << (bits - 1)
     sh = wp.int64(bits)
@@ -429,12 +458,31 @@ def mark_core_points_cells(
     eps2_hi: float,
     eps2_64: wp.float64,
     min_points: int,
+    sub_id: wp.array(dtype=wp.int32),  # [n] sub-cell number + 1 of each sorted point
+    sub_begin: wp.array(dtype=wp.int32),  # [sub-cells] first sorted point
+    sub_end: wp.array(dtype=wp.int32),  # [sub-cells] one past the last
+    blocks: int,  # 1: sub-cells on (octant keys, diagonal < eps); 0: off, no sub-cell is dense
     # outputs
     core_out: wp.array(dtype=wp.int32),
-    parent_out: wp.array(dtype=wp.int32),
+    parent_out: wp.array(dtype=wp.int32),  # self for core points, -1 otherwise; dense: the sub-cell's first
+    block_end_out: wp.array(dtype=wp.int32),  # [n] at a sub-cell's first point its end (sub-cells on), else 0
 ):
     i = wp.tid()
     if i >= point_count[0]:
+        return
+    s = sub_id[i] - 1
+    sb = sub_begin[s]
+    se = sub_end[s]
+    be = 0
+    if i == sb and blocks != 0:
+        be = se
+    block_end_out[i] = be
+    if blocks != 0 and se - sb >= min_points:
+        # a dense sub-cell's points are all within eps of each other (diagonal < eps): all core,
+        # one set; its first sorted point has the smallest input index (stable sort), so hooking
+        # the others under it keeps every parent below its child in input order
+        core_out[i] = 1
+        parent_out[i] = sb
         return
     p = points[i]
     c = cell_id[i] - 1
@@ -449,10 +497,24 @@ def mark_core_points_cells(
         if count >= min_points:
             break  # early exit: core is all we need to know
     core = 0
+    par = int(-1)
     if count >= min_points:
         core = 1
+        par = i
     core_out[i] = core
-    parent_out[i] = i
+    parent_out[i] = par
+
+
+@wp.func
+def _first_core(parent: wp.array(dtype=wp.int32), b: int, e: int):
+    # the first core point (parent >= 0) in [b, e), or e; a sub-cell that is not dense has fewer
+    # than min_points points, so this is short
+    f = b
+    while f < e:
+        if parent[f] >= 0:
+            return f
+        f += 1
+    return e
 
 
 @wp.kernel
@@ -464,27 +526,65 @@ def union_core_points_cells(
     eps2_lo: float,
     eps2_hi: float,
     eps2_64: wp.float64,
-    core: wp.array(dtype=wp.int32),
+    sub_id: wp.array(dtype=wp.int32),
+    sub_begin: wp.array(dtype=wp.int32),
+    block_end: wp.array(dtype=wp.int32),  # from mark_core_points_cells
     order: wp.array(dtype=wp.int32),
     # outputs
-    parent_out: wp.array(dtype=wp.int32),
+    parent_out: wp.array(dtype=wp.int32),  # -1 marks a non-core point
 ):
     i = wp.tid()
     if i >= point_count[0]:
         return
-    if core[i] == 0:
-        return
+    mate = parent_out[i]
+    if mate < 0:
+        return  # not core
+    # any point that was ever an ancestor of i stays in i's set: a neighbour whose parent is one
+    # of these witnesses is already joined, with no find and no distance test
+    mate2 = i
+    own = sub_begin[sub_id[i] - 1]
+    if block_end[own] > 0:
+        # the core points of one sub-cell are all within eps of each other: join the first (dense
+        # sub-cells are hooked to it already); each sub-cell is then one set of core points
+        f = _first_core(parent_out, own, i)
+        if f < i and f != mate:
+            mate2 = _union(parent_out, order, i, f)
     p = points[i]
     c = cell_id[i] - 1
     for r in range(9):
         run = runs[c, r]
         # each core pair once, from its larger sorted index: runs are sorted, so clip them at i
-        for j in range(run[0], wp.min(run[1], i)):
-            if core[j] != 0:
-                # cheap test first: one parent means one set (the common case inside a cluster)
-                if parent_out[j] != parent_out[i]:
+        j = run[0]
+        e = wp.min(run[1], i)
+        while j < e:
+            de = block_end[j]
+            if de > 0:
+                # j starts another sub-cell (its core points one set, or being joined by their own
+                # threads): one witness test for all of it, else its core points until the first
+                # within eps
+                if j != own:
+                    f = _first_core(parent_out, j, de)
+                    if f < de:
+                        pf = parent_out[f]
+                        if pf != mate and pf != mate2 and pf != i:
+                            rf = _find_root(parent_out, f)
+                            ri = _find_root(parent_out, i)
+                            if rf == ri:
+                                mate2 = ri
+                            else:
+                                for k in range(f, de):
+                                    if parent_out[k] >= 0:
+                                        if _within_eps(p, points[k], eps2_lo, eps2_hi, eps2_64):
+                                            mate2 = _union(parent_out, order, i, k)
+                                            break
+                j = de
+            else:
+                # sub-cells off: every core neighbour candidate on its own
+                pj = parent_out[j]
+                if pj >= 0 and pj != mate and pj != mate2 and pj != i:
                     if _within_eps(p, points[j], eps2_lo, eps2_hi, eps2_64):
-                        _union(parent_out, order, i, j)
+                        mate2 = _union(parent_out, order, i, j)
+                j += 1
 
 
 @wp.kernel
@@ -497,16 +597,26 @@ def assign_border_points_cells(
     eps2_hi: float,
     eps2_64: wp.float64,
     core: wp.array(dtype=wp.int32),
+    order: wp.array(dtype=wp.int32),
     # outputs
-    root_out: wp.array(dtype=wp.int32),
+    root_out: wp.array(dtype=wp.int32),  # sorted order: read at core points, written at the others
+    core_in_order_out: wp.array(dtype=wp.int32),  # [n] input order
+    flag_out: wp.array(dtype=wp.int32),  # input order, zeroed before: 1 at each cluster root
 ):
-    i = wp.tid()
-    if i >= point_count[0]:
+    # also the scatter to input order (one pass fewer over the sorted arrays)
+    t = wp.tid()
+    if t >= point_count[0]:
+        core_in_order_out[t] = 0  # rows past the count (a capacity-wide launch)
         return
-    if core[i] != 0:
+    i = order[t]
+    if core[t] != 0:
+        core_in_order_out[i] = 1
+        if root_out[t] == i:
+            flag_out[i] = 1
         return
-    p = points[i]
-    c = cell_id[i] - 1
+    core_in_order_out[i] = 0
+    p = points[t]
+    c = cell_id[t] - 1
     best = int(-1)
     for r in range(9):
         run = runs[c, r]
@@ -516,4 +626,4 @@ def assign_border_points_cells(
                 if best < 0 or rj < best:
                     if _within_eps(p, points[j], eps2_lo, eps2_hi, eps2_64):
                         best = rj
-    root_out[i] = best
+    root_out[t] = best

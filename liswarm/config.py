@@ -115,6 +115,7 @@ class TrackConfig:
     swarm_calm_speed_mps: float = 0.0  # neighbours slower than this: process noise scaled down (0: off) …
     swarm_calm_noise_ratio: float = 0.2  # … by their speed / swarm_calm_speed_mps, at least this ratio
     cascade_frames: int = 0  # pair tracks missed fewer frames than this first, then the rest (0: one round)
+    cascade_refresh: bool = False  # … the rest after a swarm prior that includes round 1's updates
     new_track_cost: float = 0.0  # pair cost above which a detection rather starts a track (0: gate_sigma² + 3·ln(2σ²))
     clutter_extent_m: float = 0.0  # clusters wider than this, and fragments near them, are clutter (0: off)
     clutter_radius_m: float = 4.0  # … fragments within this distance of a wide cluster
@@ -229,9 +230,15 @@ def read_toml(path: str | Path, *, what: str = "config") -> dict:
 
 
 def load_config(path: str | Path | None) -> Config:
-    """Defaults, overridden by the TOML file at ``path`` when given."""
+    """Defaults, overridden by the TOML file at ``path`` when given.
+
+    ``path`` may also name a preset shipped in liswarm/presets (e.g. "show").
+    """
     if path is None or str(path) == "":
         return Config()
+    preset = Path(__file__).parent / "presets" / f"{path}.toml"
+    if not Path(path).exists() and preset.is_file():
+        path = preset
     return config_from_dict(read_toml(path), source=str(path))
 
 

@@ -89,6 +89,13 @@ class SwarmPipeline:
         t0 = time.perf_counter()
         extent = np.asarray(clusters.bbox_max, np.float64) - np.asarray(clusters.bbox_min, np.float64)
         keep = extent.reshape(-1, 3).max(axis=1, initial=0.0) <= self.config.cluster.max_extent_m
+        if self.config.track.clutter_extent_m > 0:
+            # small fragments next to wide clutter (leaves by a tree, a lamp on a pole) are clutter too
+            from liswarm.stages.clutter import near_clutter
+
+            keep &= ~near_clutter(np.asarray(clusters.centroid, np.float64), extent,
+                                  clutter_extent_m=self.config.track.clutter_extent_m,
+                                  radius_m=self.config.track.clutter_radius_m)
         detections = Detections(
             position=np.asarray(clusters.centroid, np.float64)[keep],
             time_s=frame.time_s + np.asarray(clusters.offset_mean_s, np.float64)[keep],

@@ -21,7 +21,7 @@ def run(
     input: str = typer.Argument(..., help="Recording file, folder of frames (*.pcd …), a `liswarm simulate` folder, or sim:drones=500,seconds=10"),
     out: Path = typer.Option(..., "--out", help="Output folder."),
     device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda:0 (default: Warp's default device)."),
-    config: Optional[Path] = typer.Option(None, "--config", help="TOML file overriding the defaults."),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML file overriding the defaults, or a preset name (show)."),
     frame_rate: float = typer.Option(10.0, "--frame-rate", help="Frames per second for folders of frames [Hz]."),
     reader: Optional[str] = typer.Option(None, "--reader", help="Force a reader by name (see liswarm.io.reader_names())."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Stop after this many frames."),
@@ -57,7 +57,7 @@ def demo(
     rerun: Optional[Path] = typer.Option(None, "--rerun", help="Also write a rerun .rrd recording (viz extra)."),
 ):
     """Simulate a drone light show (formations, birds, faults), track it and report."""
-    from liswarm.config import Config
+    from liswarm.config import load_config
     from liswarm.device import resolve_device
     from liswarm.runner import run_pipeline
     from liswarm.sources import Source
@@ -75,7 +75,8 @@ def demo(
         description=f"demo show: {drones} drones, {birds} birds, {seconds:g} s, seed {seed}",
         truth=sim.truth, faults=list(sim.faults), plan=sim.plan,
     )
-    summary = run_pipeline(source, out, config=Config(), device=dev, rerun_path=rerun)
+    # the show preset: sparse returns, formations, long holds (liswarm/presets/show.toml)
+    summary = run_pipeline(source, out, config=load_config("show"), device=dev, rerun_path=rerun)
     print_summary(summary, out)
 
 

@@ -142,3 +142,10 @@ def test_resolve_device_rejects_unknown_and_absent():
         resolve_device("tpu")
     with pytest.raises(InputError, match="not available"):
         resolve_device("cuda:7")
+
+
+def test_show_preset_loads_by_name_and_differs_from_defaults():
+    show = load_config("show")
+    assert show.track != Config().track and show.track.max_missed_frames > Config().track.max_missed_frames
+    with pytest.raises(InputError, match="not found"):
+        load_config("no-such-preset")

@@ -231,3 +231,77 @@ def test_cascade_assignment_is_two_optimal_rounds(rng):
     want = first | _lsa_round(rows[left], cols[left], cost[left], threshold)
     assert got == want and len(want) > 10
     assert len({r for r, _ in got}) == len(got) and len({c for _, c in got}) == len(got)
+
+
+@pytest.mark.parametrize("kw", [dict(swarm_radius_m=5.0, swarm_velocity_noise_mps=0.0),
+                                dict(swarm_radius_m=5.0, swarm_min_neighbours=0),
+                                dict(swarm_calm_noise_ratio=0.0), dict(swarm_calm_noise_ratio=1.5),
+                                dict(cascade_frames=-1), dict(new_track_cost=-2.0)])
+def test_bad_sparse_settings_raise_input_error(kw):
+    with pytest.raises(InputError):
+        Tracker(TrackConfig(**kw))
+
+
+@pytest.mark.parametrize("speed, ratio", [(0.0, 0.25), (0.5, 0.5), (3.0, 1.0)])
+def test_calm_swarm_scales_process_noise(speed, ratio):
+    """Process noise of a track = process_noise * clip(|neighbours' velocity| / calm speed, floor, 1)."""
+    cfg = TrackConfig(swarm_radius_m=6.0, swarm_calm_speed_mps=1.0, swarm_calm_noise_ratio=0.25, measurement_noise_m=0.01,
+                      process_noise=2.0)
+    tracker = Tracker(cfg)
+    anchors = np.array([[0.0, 0, 30], [2.0, 0, 30], [0.0, 2, 30], [2.0, 2, 30]])
+    for k in range(12):
+        t = 0.1 * k
+        tracker.update(Detections.from_arrays(anchors + [speed * t, 0, 0], time_s=t), t)
+    v = np.array([tr.velocity for tr in tracker.tracks])
+    tracker.update(Detections.empty(), 1.2)
+    expected = 2.0 * np.clip(np.linalg.norm(np.median(v[[1, 2, 3]], axis=0)) / 1.0, 0.25, 1.0)
+    assert tracker._q[0] == pytest.approx(expected)
+    assert tracker._q[0] == pytest.approx(2.0 * ratio, abs=0.05)
+
+
+def test_new_track_cost_sets_the_pair_threshold():
+    assert Tracker(TrackConfig(new_track_cost=12.5))._pair_threshold() == 12.5
+    cfg = TrackConfig()
+    assert Tracker(cfg)._pair_threshold() == pytest.approx(cfg.gate_sigma**2 + 3 * np.log(2 * cfg.measurement_noise_m**2))
+
+
+def _velocity_update(x, P, v, noise):
+    """One textbook Kalman update of a [position, velocity] state (per axis) by a velocity measurement."""
+    s = P[1, 1] + noise**2
+    gain = P[:, 1] / s
+    return x + gain[:, None] * (v - x[1])[None, :], P - np.outer(gain, P[1, :])
+
+
+def test_cascade_refresh_gives_stale_tracks_this_frames_neighbour_velocities():
+    cfg = TrackConfig(swarm_radius_m=5.0, swarm_velocity_noise_mps=0.8, swarm_fresh_frames=1, cascade_frames=2,
+                      cascade_refresh=True, measurement_noise_m=0.05, gate_m=1.0)
+    tracker = Tracker(cfg)
+    anchors = np.array([[0.0, 0, 30], [2.0, 0, 30], [0.0, 2, 30]])
+    stale = np.array([[1.0, 1.0, 30.0]])
+    speed = np.array([1.0, 0.5, 0.0])
+    for k in range(10):  # all four seen, then the fourth unseen for 4 frames
+        t = 0.1 * k
+        pts = anchors + speed * t if k >= 6 else np.r_[anchors, stale] + speed * t
+        tracker.update(Detections.from_arrays(pts, time_s=t), t)
+    s_idx = int(np.flatnonzero(tracker._misses >= 2)[0])
+    x0, P0, t0 = tracker._x[s_idx].copy(), tracker._P[s_idx].copy(), tracker._t[s_idx]
+    before = np.median(tracker._x[[i for i in range(4) if i != s_idx], 1], axis=0)
+    t = 1.0
+    speed2 = np.array([2.0, 0.5, 0.0])  # the swarm speeds up this frame
+    out = tracker.step(Detections.from_arrays(anchors + speed * 0.9 + speed2 * 0.1, time_s=t), t)
+    after = np.median(out["velocity"][[i for i in range(4) if i != s_idx]], axis=0)
+    x1, P1 = _velocity_update(x0, P0, before, 0.8)  # the frame-start prior
+    x2, _ = _velocity_update(x1, P1, after, 0.8)  # and the refresh after round 1
+    assert tracker._t[s_idx] == t0  # the stale track stayed unseen
+    np.testing.assert_allclose(tracker._x[s_idx], x2, atol=1e-9)
+    assert not np.allclose(before, after)
+
+
+def test_masked_median_matches_nanmedian(rng):
+    from liswarm.tracking.tracker import _masked_median
+
+    values = rng.normal(size=(60, 9, 3))
+    valid = rng.random((60, 9)) < 0.5
+    valid[:, 0] = True
+    np.testing.assert_allclose(_masked_median(values, valid),
+                               np.nanmedian(np.where(valid[:, :, None], values, np.nan), axis=1))

@@ -12,7 +12,15 @@ Two neighbour searches give the same labels:
 - ``"cells"`` (default): points sorted by an exact 64-bit cell key (`wp.utils.radix_sort_pairs`
   over only the bits the coordinate bound needs); each occupied cell stores its 9 runs of sorted
   points (rows of 3 cells), so neighbour loops are tight index ranges. Measured ~3x faster than the
-  hash-grid iterator on Warp's CPU backend (its per-candidate cost dominated).
+  hash-grid iterator on Warp's CPU backend (its per-candidate cost dominated). The key's low 3 bits
+  hold the point's octant sub-cell (side cell/2, diagonal < eps): a sub-cell of at least
+  ``min_points`` points is dense, all its points core and one set (hooked to its first sorted
+  point, the smallest input index as the sort is stable) with no counting. The core points of any
+  sub-cell are mutually within eps, so each joins its sub-cell's first core point and the union
+  pass treats every other sub-cell as one block: one same-set check (non-core points carry parent
+  -1; a thread keeps past ancestors as same-set witnesses), else its core points only until the
+  first within eps. Sub-cells switch off when the key lacks 3 spare bits or float32 binning
+  slack (far coordinates, tiny eps) could push an octant's diagonal past eps.
 - ``"hashgrid"``: `wp.HashGrid` with cell = eps and 27-cell queries, on points gathered into cell
   order and the grid rebuilt (coherent reads). Used automatically when the coordinate bound needs
   more than 21 key bits per axis (e.g. eps 1 mm at 4 km).
@@ -99,12 +107,16 @@ class DBSCAN:
             self.cell_key = wp.zeros(capacity, dtype=wp.int64, device=dev)
             self.cell_begin = wp.zeros(capacity, dtype=wp.int32, device=dev)
             self.cell_end = wp.zeros(capacity, dtype=wp.int32, device=dev)
+            self.sub_start = wp.zeros(capacity, dtype=wp.int32, device=dev)
+            self.sub_id = wp.zeros(capacity, dtype=wp.int32, device=dev)
+            self.sub_begin = wp.zeros(capacity, dtype=wp.int32, device=dev)
+            self.sub_end = wp.zeros(capacity, dtype=wp.int32, device=dev)
+            self.block_end = wp.zeros(capacity, dtype=wp.int32, device=dev)
         self.order = wp.zeros(capacity, dtype=wp.int32, device=dev)
         self.sorted_core = wp.zeros(capacity, dtype=wp.int32, device=dev)
         self.sorted_root = wp.zeros(capacity, dtype=wp.int32, device=dev)
         self.core = wp.zeros(capacity, dtype=wp.int32, device=dev)
         self.parent = wp.zeros(capacity, dtype=wp.int32, device=dev)
-        self.root = wp.zeros(capacity, dtype=wp.int32, device=dev)
         self.flag = wp.zeros(capacity, dtype=wp.int32, device=dev)
         self.rank = wp.zeros(capacity, dtype=wp.int32, device=dev)
         self.labels = wp.zeros(capacity, dtype=wp.int32, device=dev)
@@ -194,24 +206,31 @@ class DBSCAN:
         core_s, root_s, order = self.sorted_core, self.sorted_root, self.order
         spts = self.sorted_points
         if cells:
-            # sort by exact cell key; each cell's 9 neighbour runs found by binary search
-            wp.launch(k.compute_cell_keys, dim=n, inputs=[points, count_dev, radius, bits],
+            # sort by exact cell key (then octant sub-cell); each cell's 9 neighbour runs found by
+            # binary search, a thread per occupied cell
+            shift = 3 if _subcells_exact(eps, radius, coordinate_bound, bits) else 0
+            wp.launch(k.compute_cell_keys, dim=n, inputs=[points, count_dev, radius, bits, shift],
                       outputs=[self.keys, self.key_index], device=dev)
-            wp.utils.radix_sort_pairs(self.keys, self.key_index, n, 0, 3 * bits)
-            wp.launch(k.gather_points_by_key, dim=n, inputs=[self.keys, self.key_index, points, count_dev],
-                      outputs=[spts, order, self.cell_start], device=dev)
+            wp.utils.radix_sort_pairs(self.keys, self.key_index, n, 0, 3 * bits + shift)
+            wp.launch(k.gather_points_by_key, dim=n, inputs=[self.keys, self.key_index, points, count_dev, shift],
+                      outputs=[spts, order, self.cell_start, self.sub_start], device=dev)
             wp.utils.array_scan(self.cell_start[:n], self.cell_id[:n], inclusive=True)
-            wp.launch(k.list_cells, dim=n, inputs=[self.keys, self.cell_start, self.cell_id, count_dev],
-                      outputs=[self.cell_key, self.cell_begin, self.cell_end], device=dev)
+            wp.utils.array_scan(self.sub_start[:n], self.sub_id[:n], inclusive=True)
+            wp.launch(k.list_cells, dim=n,
+                      inputs=[self.keys, self.cell_start, self.cell_id, self.sub_start, self.sub_id, count_dev, shift],
+                      outputs=[self.cell_key, self.cell_begin, self.cell_end, self.sub_begin, self.sub_end],
+                      device=dev)
             wp.launch(k.find_neighbor_runs, dim=n,
                       inputs=[self.cell_key, self.cell_begin, self.cell_end, self.cell_start, self.cell_id,
                               count_dev, bits],
                       outputs=[self.runs], device=dev)
             near = [spts, self.cell_id, self.runs, count_dev, lo, hi, e64]
-            wp.launch(k.mark_core_points_cells, dim=n, inputs=[*near, self.min_points],
-                      outputs=[core_s, self.parent], device=dev)
-            wp.launch(k.union_core_points_cells, dim=n, inputs=[*near, core_s, order], outputs=[self.parent],
-                      device=dev)
+            wp.launch(k.mark_core_points_cells, dim=n,
+                      inputs=[*near, self.min_points, self.sub_id, self.sub_begin, self.sub_end, 1 if shift else 0],
+                      outputs=[core_s, self.parent, self.block_end], device=dev)
+            wp.launch(k.union_core_points_cells, dim=n,
+                      inputs=[*near, self.sub_id, self.sub_begin, self.block_end, order],
+                      outputs=[self.parent], device=dev)
         else:
             # build, gather into cell order, rebuild on the sorted points: neighbour loops then
             # read contiguous memory (one grid object, so a captured graph sees one descriptor)
@@ -227,12 +246,16 @@ class DBSCAN:
                       device=dev)
         wp.launch(k.flatten_roots, dim=n, inputs=[core_s, order, count_dev], outputs=[self.parent, root_s],
                   device=dev)
-        border = k.assign_border_points_cells if cells else k.assign_border_points
-        wp.launch(border, dim=n, inputs=[*near, core_s], outputs=[root_s], device=dev)
-        wp.launch(k.scatter_to_input_order, dim=n, inputs=[core_s, root_s, order, count_dev],
-                  outputs=[self.core, self.root, self.flag], device=dev)
+        self.flag.zero_()  # the scatter writes only the (few) cluster roots' flags
+        if cells:
+            wp.launch(k.assign_border_points_cells, dim=n, inputs=[*near, core_s, order],
+                      outputs=[root_s, self.core, self.flag], device=dev)
+        else:
+            wp.launch(k.assign_border_points, dim=n, inputs=[*near, core_s], outputs=[root_s], device=dev)
+            wp.launch(k.scatter_to_input_order, dim=n, inputs=[core_s, root_s, order, count_dev],
+                      outputs=[self.core, self.flag], device=dev)
         wp.utils.array_scan(self.flag[:n], self.rank[:n], inclusive=False)
-        wp.launch(k.write_cluster_labels, dim=n, inputs=[self.root, self.rank, self.flag, count_dev],
+        wp.launch(k.write_cluster_labels, dim=n, inputs=[root_s, order, self.rank, self.flag, count_dev],
                   outputs=[self.labels, self.cluster_count], device=dev)
 
     def enqueue(self, points, count, *, coordinate_bound: float):
@@ -250,6 +273,14 @@ def _cell_width(eps: float, coordinate_bound: float) -> float:
     # float32 cell binning and query bounds round at about 1.2e-7 of the coordinate's
     # magnitude on each side; the margin keeps every neighbour's cell inside the query
     return eps * (1.0 + 4.0 * _BAND) + 1e-6 * float(coordinate_bound)
+
+
+def _subcells_exact(eps: float, cell_width: float, coordinate_bound: float, bits: int) -> bool:
+    # octant sub-cells (side cell_width / 2) are used only when the key has 3 spare bits and their
+    # diagonal, widened by float32 binning slack (~1.2e-7 of |coordinate| each side, taken as 1e-6),
+    # is surely below eps: then any two points of one sub-cell are neighbours
+    side = 0.5 * cell_width * (1.0 + 1e-6) + 1e-6 * float(coordinate_bound)
+    return 3 * bits + 3 <= 63 and math.sqrt(3.0) * side <= eps * (1.0 - 1e-4)
 
 
 def _key_bits(eps: float, coordinate_bound: float) -> int:

@@ -85,6 +85,14 @@ class Tracker:
                 raise InputError(f"track.{name}: must be > 0, got {getattr(config, name)!r}")
         if config.confirm_hits < 1 or config.max_missed_frames < 0 or config.tentative_max_missed < 0:
             raise InputError("track: confirm_hits must be >= 1 and max_missed_frames, tentative_max_missed >= 0")
+        if config.swarm_radius_m > 0 and not (config.swarm_velocity_noise_mps > 0 and config.swarm_min_neighbours >= 1
+                                              and config.swarm_fresh_frames >= 0):
+            raise InputError("track: swarm_velocity_noise_mps must be > 0, swarm_min_neighbours >= 1, "
+                             "swarm_fresh_frames >= 0")
+        if not 0 < config.swarm_calm_noise_ratio <= 1:
+            raise InputError(f"track.swarm_calm_noise_ratio: must be in (0, 1], got {config.swarm_calm_noise_ratio!r}")
+        if config.cascade_frames < 0 or config.new_track_cost < 0:
+            raise InputError("track: cascade_frames and new_track_cost must be >= 0")
         self.keep_history = keep_history
         self.frame = -1
         self._next_id = 0
@@ -148,7 +156,10 @@ class Tracker:
         # associate: gated pairs, each predicted to its detection's own time
         rows, cols, x_e, P_e, innov, cost = self._gate(detections)
         track_idx, det_idx = np.zeros(0, np.int64), np.zeros(0, np.int64)
-        if len(rows):
+        cfg = self.config
+        if len(rows) and cfg.cascade_refresh and cfg.cascade_frames > 0 and cfg.swarm_radius_m > 0:
+            track_idx, det_idx = self._refreshed_cascade(detections, time_s, rows, cols, x_e, P_e, innov, cost)
+        elif len(rows):
             track_idx, det_idx = self._assign(rows, cols, cost, len(detections))
             edge = self._edge_lookup(rows, cols, track_idx, det_idx)
             self._correct(track_idx, x_e[edge], P_e[edge], innov[edge], det_t[det_idx])
@@ -220,19 +231,23 @@ class Tracker:
         return table
 
     # ----------------------------------------------------------------- private
-    def _gate(self, detections: Detections):
-        """Gated (track, detection) pairs with predicted states, innovations and costs."""
+    def _gate(self, detections: Detections, subset: np.ndarray | None = None):
+        """Gated (track, detection) pairs with predicted states, innovations and costs.
+
+        ``subset``: only these track indices are gated (default: all).
+        """
         k = self.model.order
-        count, det_count = len(self._ids), len(detections)
+        sub = np.arange(len(self._ids)) if subset is None else np.asarray(subset, np.int64)
+        count, det_count = len(sub), len(detections)
         none = (np.zeros(0, np.int64),) * 2 + (np.zeros((0, k, 3)), np.zeros((0, k, k)), np.zeros((0, 3)), np.zeros(0))
         if count == 0 or det_count == 0:
             return none
         cfg = self.config
         det_t = detections.time_s
         t_ref = float(np.median(det_t))
-        ref = self.model.propagate(self._x, t_ref - self._t)[:, 0]  # positions at the median measurement time
+        ref = self.model.propagate(self._x[sub], t_ref - self._t[sub])[:, 0]  # positions at the median measurement time
         # a detection measured away from t_ref may sit up to |v| * |t - t_ref| further away
-        speed = np.linalg.norm(self._x[:, 1], axis=1).max() if k > 1 else 0.0
+        speed = np.linalg.norm(self._x[sub, 1], axis=1).max() if k > 1 else 0.0
         radius = cfg.gate_m + speed * float(np.abs(det_t - t_ref).max())
         tree = cKDTree(detections.position)
         neighbours = min(_NEIGHBOURS, det_count)
@@ -248,6 +263,7 @@ class Tracker:
             extra_cols = np.concatenate([np.asarray(item, np.int64) for item in lists])
             keep = ~np.isin(rows, full)
             rows, cols = np.concatenate([rows[keep], extra_rows]), np.concatenate([cols[keep], extra_cols])
+        rows = sub[rows]  # local → track index
         # exact prediction of each pair to its detection's time, then the real gate
         dt = np.maximum(det_t[cols] - self._t[rows], 0.0)
         x_e, P_e = self.model.predict(self._x[rows], self._P[rows], dt, self._q[rows])
@@ -261,7 +277,8 @@ class Tracker:
         g = np.flatnonzero(gated)
         return rows[g], cols[g], x_e[g], P_e[g], innov[g], cost[g]
 
-    def _swarm_prior(self, time_s: float) -> None:
+    def _swarm_prior(self, time_s: float, *, targets: np.ndarray | None = None,
+                     extra_anchors: np.ndarray | None = None) -> None:
         """Kalman update of each track's velocity with the median velocity of its neighbours.
 
         Neighbours are confirmed tracks seen in the last ``swarm_fresh_frames`` frames within
@@ -270,27 +287,29 @@ class Tracker:
         velocity may differ from its neighbours' (formation transitions: ~0.5 m/s typical).
         """
         cfg = self.config
-        self._q = np.full(len(self._ids), cfg.process_noise)
+        if targets is None:
+            self._q = np.full(len(self._ids), cfg.process_noise)
         if cfg.swarm_radius_m <= 0 or self.model.order < 2 or len(self._ids) < 2:
             return
-        anchor = np.flatnonzero(self._confirmed & (self._misses <= cfg.swarm_fresh_frames)
-                                & (self._hits >= cfg.confirm_hits + 1))
+        is_anchor = self._confirmed & (self._misses <= cfg.swarm_fresh_frames) & (self._hits >= cfg.confirm_hits + 1)
+        if extra_anchors is not None:  # updated earlier in this frame
+            is_anchor[extra_anchors] |= self._confirmed[extra_anchors]
+        anchor = np.flatnonzero(is_anchor)
         if len(anchor) < cfg.swarm_min_neighbours:
             return
+        subject = np.arange(len(self._ids)) if targets is None else np.asarray(targets, np.int64)
         pos = self.model.propagate(self._x, time_s - self._t)[:, 0]
         k = min(_SWARM_NEIGHBOURS + 1, len(anchor))
-        dist, idx = cKDTree(pos[anchor]).query(pos, k=k, distance_upper_bound=cfg.swarm_radius_m)
-        dist, idx = dist.reshape(len(pos), k), idx.reshape(len(pos), k)
+        dist, idx = cKDTree(pos[anchor]).query(pos[subject], k=k, distance_upper_bound=cfg.swarm_radius_m)
+        dist, idx = dist.reshape(len(subject), k), idx.reshape(len(subject), k)
         ok = np.isfinite(dist)
         safe = np.where(ok, idx, 0)
-        ok &= anchor[safe] != np.arange(len(pos))[:, None]  # not itself
-        count = ok.sum(axis=1)
-        use = np.flatnonzero(count >= cfg.swarm_min_neighbours)
+        ok &= anchor[safe] != subject[:, None]  # not itself
+        ready = ok.sum(axis=1) >= cfg.swarm_min_neighbours
+        use = subject[ready]
         if len(use) == 0:
             return
-        vel = self._x[anchor[safe[use]], 1]  # [U, k, 3]
-        vel = np.where(ok[use][:, :, None], vel, np.nan)
-        v_nb = np.nanmedian(vel, axis=1)
+        v_nb = _masked_median(self._x[anchor[safe[ready]], 1], ok[ready])
         if cfg.swarm_calm_speed_mps > 0:
             # a holding swarm is calm: less process noise where the neighbours barely move
             ratio = np.linalg.norm(v_nb, axis=1) / cfg.swarm_calm_speed_mps
@@ -316,6 +335,35 @@ class Tracker:
         t1, d1 = assign_components(rows[fresh], cols[fresh], cost[fresh], count, det_count, threshold=threshold)
         left = ~fresh & ~np.isin(cols, d1)
         t2, d2 = assign_components(rows[left], cols[left], cost[left], count, det_count, threshold=threshold)
+        track_idx, det_idx = np.concatenate([t1, t2]), np.concatenate([d1, d2])
+        order = np.argsort(track_idx, kind="stable")
+        return track_idx[order], det_idx[order]
+
+    def _refreshed_cascade(self, detections, time_s, rows, cols, x_e, P_e, innov, cost):
+        """The cascade with a fresh swarm prior between its rounds.
+
+        Round 1 pairs and updates the recently seen tracks; the long-coasting ones then take
+        their neighbours' velocities again, now including this frame's updates, and are gated
+        anew against the detections left (their predictions moved with the swarm).
+        """
+        cfg, det_t, threshold = self.config, detections.time_s, self._pair_threshold()
+        count, det_count = len(self._ids), len(detections)
+        fresh = self._misses[rows] < cfg.cascade_frames
+        t1, d1 = assign_components(rows[fresh], cols[fresh], cost[fresh], count, det_count, threshold=threshold)
+        edge = self._edge_lookup(rows, cols, t1, d1)
+        self._correct(t1, x_e[edge], P_e[edge], innov[edge], det_t[d1])
+        stale = np.flatnonzero(self._misses >= cfg.cascade_frames)
+        t2, d2 = np.zeros(0, np.int64), np.zeros(0, np.int64)
+        if len(stale):
+            self._swarm_prior(time_s, targets=stale, extra_anchors=t1)
+        if len(stale) and len(d1) < det_count:
+            r2, c2, x2, P2, i2, k2 = self._gate(detections, stale)
+            keep = ~np.isin(c2, d1)
+            r2, c2, x2, P2, i2, k2 = r2[keep], c2[keep], x2[keep], P2[keep], i2[keep], k2[keep]
+            if len(r2):
+                t2, d2 = assign_components(r2, c2, k2, count, det_count, threshold=threshold)
+                edge = self._edge_lookup(r2, c2, t2, d2)
+                self._correct(t2, x2[edge], P2[edge], i2[edge], det_t[d2])
         track_idx, det_idx = np.concatenate([t1, t2]), np.concatenate([d1, d2])
         order = np.argsort(track_idx, kind="stable")
         return track_idx[order], det_idx[order]
@@ -420,6 +468,19 @@ class Tracker:
 
 _SORTED_LABELS = np.asarray(sorted(LABELS))
 _SORTED_TO_CODE = np.array([LABELS.index(name) for name in sorted(LABELS)])
+
+
+def _masked_median(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Median over axis 1 of values [U, k, 3] where valid [U, k] (every row has a valid entry).
+
+    np.nanmedian goes through masked arrays and is ~10x slower on these small rows.
+    """
+    filled = np.where(valid[:, :, None], values, np.inf)
+    filled.sort(axis=1)
+    n = valid.sum(axis=1)
+    lo, hi = ((n - 1) // 2)[:, None, None], (n // 2)[:, None, None]
+    return 0.5 * (np.take_along_axis(filled, np.broadcast_to(lo, (len(n), 1, 3)), 1)
+                  + np.take_along_axis(filled, np.broadcast_to(hi, (len(n), 1, 3)), 1))[:, 0]
 
 
 def _label_codes(labels: np.ndarray) -> np.ndarray:
