@@ -1,4 +1,6 @@
-"""Gather of per-cluster accumulated points into a padded [C, n, 4] network input (device code only)."""
+"""Temporal accumulation kernels (device code only): association of clusters with the previous
+frames' predicted clusters, and the gather of per-cluster accumulated points into a padded
+[C, n, 4] network input."""
 
 import warp as wp
 
@@ -43,3 +45,78 @@ def gather_cluster_points(
     out[c, j, 1] = q[1]
     out[c, j, 2] = q[2]
     out[c, j, 3] = p[3]
+
+
+@wp.kernel
+def gather_cluster_rows(
+    points: wp.array(dtype=wp.vec4),  # ring of cluster points: x, y, z [m], reflectivity
+    offsets: wp.array(dtype=wp.float32),  # ring: point time after its frame's start [s]
+    seg_start: wp.array(dtype=wp.int32),  # [S] first point of each segment in `points`
+    seg_count: wp.array(dtype=wp.int32),  # [S] points in the segment
+    seg_shift: wp.array(dtype=wp.vec3),  # [S] motion compensation added to the segment [m]
+    sample_seg: wp.array(dtype=wp.int32),  # [C + 1] segments of sample c: sample_seg[c] .. sample_seg[c+1]
+    sample_total: wp.array(dtype=wp.int32),  # [C] points over all segments of sample c
+    sample_centre: wp.array(dtype=wp.vec3),  # [C] subtracted from every point [m]
+    sample_velocity: wp.array(dtype=wp.vec3),  # [C] motion compensation within a frame [m/s] (0 = off)
+    # outputs
+    out: wp.array(dtype=wp.float32, ndim=3),  # [C, n, 4] centred xyz + reflectivity
+):
+    """`gather_cluster_points` with one thread per sample walking its n slots: the same slots
+    and arithmetic, for the CPU backend, where a thread per slot costs more than the work."""
+    c = wp.tid()
+    n = out.shape[1]
+    total = sample_total[c]
+    if total == 0:
+        for j in range(n):
+            for k in range(4):
+                out[c, j, k] = 0.0
+        return
+    first = sample_seg[c]
+    s = first
+    base = int(0)  # points in the segments before s
+    for j in range(n):
+        v = j % total
+        if total > n:
+            v = (j * total) // n
+        # slots rise with j (but for the wrap of the repeats): walk on from the last segment
+        if v < base:
+            s = first
+            base = 0
+        while v - base >= seg_count[s]:
+            base += seg_count[s]
+            s += 1
+        i = seg_start[s] + v - base
+        p = points[i]
+        q = wp.vec3(p[0], p[1], p[2]) + seg_shift[s] - sample_velocity[c] * offsets[i] - sample_centre[c]
+        out[c, j, 0] = q[0]
+        out[c, j, 1] = q[1]
+        out[c, j, 2] = q[2]
+        out[c, j, 3] = p[3]
+
+
+@wp.kernel
+def match_nearest_predicted(
+    grid: wp.uint64,  # HashGrid over `candidates_f32`, cell width >= radius
+    candidates: wp.array(dtype=wp.vec3d),  # [P] predicted positions of the open past clusters [m]
+    queries: wp.array(dtype=wp.vec3d),  # [Q] centroids still without a predecessor [m]
+    queries_f32: wp.array(dtype=wp.vec3),  # [Q] the same in float32, for the grid lookup
+    radius: float,  # grid lookup radius: the gate plus a float32 rounding margin [m]
+    gate2: wp.float64,  # squared gate: a match is strictly nearer [m²]
+    # outputs
+    match_out: wp.array(dtype=wp.int32),  # [Q] index of the nearest candidate, -1 none
+):
+    """Nearest candidate within the gate, exact in float64 (the grid only proposes
+    candidates); equal distances go to the lower index, so the answer is order-free."""
+    i = wp.tid()
+    q = queries[i]
+    best = int(-1)
+    best_d2 = gate2
+    query = wp.hash_grid_query(grid, queries_f32[i], radius)
+    j = int(0)
+    while wp.hash_grid_query_next(query, j):
+        d = candidates[j] - q
+        d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+        if d2 < best_d2 or (d2 == best_d2 and best >= 0 and j < best):
+            best = j
+            best_d2 = d2
+    match_out[i] = best

@@ -125,3 +125,121 @@ def test_motion_compensation_within_a_frame(device):
         spreads[mc] = p[:, 1].std()
     assert spreads[False] > 0.5  # uniform over 2 m
     assert spreads[True] < 0.1
+
+
+class _ReferenceAccumulator:
+    """Straightforward per-cluster version of the accumulator's rules (loops, brute force)."""
+
+    def __init__(self, cfg, depth):
+        self.cfg, self.depth, self.history = cfg, depth, []
+
+    def update(self, pts, refl, offs, labels, t, n):
+        cfg = self.cfg
+        if self.history and t <= self.history[-1]["t"]:
+            self.history = []
+        k = int(labels.max()) + 1 if len(labels) else 0
+        members = [np.flatnonzero(labels == c) for c in range(k)]
+        cen = np.array([pts[m].astype(np.float64).mean(axis=0) if len(m) else np.zeros(3) for m in members]).reshape(k, 3)
+        parent = [None] * k  # (age, index)
+        for age in range(1, len(self.history) + 1):
+            past = self.history[-age]
+            open_ = [i for i in range(len(past["cen"])) if age == 1 or not past["child"][i]]
+            hits = []
+            for c in range(k):
+                if parent[c] is None and open_:
+                    pred = np.array([past["cen"][i] + past["vel"][i] * (t - past["t"]) for i in open_])
+                    d = np.linalg.norm(pred - cen[c], axis=1)
+                    if d.min() < cfg.gate_m:
+                        parent[c] = (age, open_[int(d.argmin())])
+                        hits.append(open_[int(d.argmin())])
+            for i in hits:
+                past["child"][i] = True
+        cur = {"t": t, "cen": cen, "parent": parent, "child": [False] * k, "vel": np.zeros((k, 3)),
+               "pts": [pts[m] for m in members], "refl": [refl[m] for m in members], "offs": [offs[m] for m in members]}
+        self.history = (self.history + [cur])[-self.depth :]
+        hist = self.history
+
+        def chain(c, limit):
+            steps, age, i = [], 0, c
+            while i is not None and age < min(limit, len(hist)):
+                steps.append((age, i))
+                link = hist[-1 - age]["parent"][i]
+                age, i = (age + link[0], link[1]) if link else (None, None)
+            return steps
+
+        for c in range(k):
+            steps = chain(c, len(hist))
+            ts = np.array([hist[-1 - a]["t"] - t for a, _ in steps])
+            ps = np.array([hist[-1 - a]["cen"][i] for a, i in steps])
+            if len(steps) > 1:
+                cur["vel"][c] = [np.polyfit(ts, ps[:, d], 1)[0] for d in range(3)]
+        rng_m = np.linalg.norm(cen, axis=1)
+        want = np.asarray(cfg.frames)[np.searchsorted(cfg.range_edges_m, rng_m, side="right")]
+        out = {"frames": [], "total": [], "points": np.zeros((k, n, 4), np.float32), "centre": np.zeros((k, 3))}
+        for c in range(k):
+            steps = chain(c, want[c])
+            v = cur["vel"][c] if cfg.motion_compensation else np.zeros(3)
+            sets = [hist[-1 - a]["pts"][i] + v * (t - hist[-1 - a]["t"]) - v * hist[-1 - a]["offs"][i][:, None] for a, i in steps]
+            p = np.concatenate(sets)
+            r = np.concatenate([hist[-1 - a]["refl"][i] for a, i in steps])
+            out["frames"].append(len(steps))
+            out["total"].append(len(p))
+            if len(p):
+                out["centre"][c] = p.mean(axis=0)
+                j = np.arange(n)
+                pick = (j * len(p)) // n if len(p) > n else j % len(p)
+                out["points"][c, :, :3] = p[pick] - out["centre"][c]
+                out["points"][c, :, 3] = r[pick]
+        return out
+
+
+@pytest.mark.parametrize("mc", [True, False])
+def test_vectorised_path_matches_reference_on_a_multi_frame_scene(device, mc):
+    # moving clusters at all ranges, points shuffled, clusters missing for some frames (older
+    # predecessors), noise, and time going backwards once (reset)
+    rng = np.random.default_rng(11)
+    cfg = AccumulateConfig(motion_compensation=mc, sample_points=16)
+    acc = Accumulator(cfg, device=device)
+    ref = _ReferenceAccumulator(cfg, acc.depth)
+    m = 40
+    centre = np.c_[rng.uniform(20, 240, m), rng.uniform(-60, 60, m), rng.uniform(5, 60, m)]
+    vel = rng.normal(0, 4, (m, 3))
+    size = rng.integers(1, 12, m)
+    times = [0.1 * f for f in range(16)] + [0.05 + 0.1 * f for f in range(6)]
+    for f, t in enumerate(times):
+        seen = np.flatnonzero(rng.uniform(size=m) > 0.25)
+        lab_of = np.full(m, -1)
+        lab_of[seen] = rng.permutation(len(seen))
+        obj = np.repeat(seen, size[seen])
+        pts = centre[obj] + vel[obj] * t + rng.normal(0, 0.1, (len(obj), 3))
+        labels = lab_of[obj]
+        pts = np.r_[pts, rng.uniform(0, 5, (3, 3))].astype(np.float32)
+        labels = np.r_[labels, [-1, -1, -1]]
+        perm = rng.permutation(len(labels))
+        pts, labels = pts[perm], labels[perm]
+        refl = rng.uniform(0, 100, len(labels)).astype(np.float32)
+        offs = rng.uniform(0, 0.1, len(labels)).astype(np.float32)
+        got = acc.update((None, pts, refl, offs, labels), t)
+        want = ref.update(pts, refl, offs, labels, t, cfg.sample_points)
+        assert got.frames.tolist() == want["frames"], f
+        assert got.point_total.tolist() == want["total"], f
+        np.testing.assert_allclose(got.centroid, want["centre"], atol=1e-4)
+        np.testing.assert_allclose(got.velocity, np.asarray(ref.history[-1]["vel"], np.float32), atol=1e-3)
+        np.testing.assert_allclose(got.numpy_points(), want["points"], atol=1e-3)
+    assert max(want["frames"]) > 3  # the scene really accumulated
+
+
+def test_association_kernel_matches_kdtree(device):
+    # enough clusters for the hash-grid kernel (not the host all-pairs path for stragglers):
+    # the nearest predicted cluster within the gate, as scipy's k-d tree finds it
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(4)
+    acc = Accumulator(AccumulateConfig(gate_m=1.5), device=device)
+    cand = np.c_[rng.uniform(0, 300, 3000), rng.uniform(-80, 80, 3000), rng.uniform(0, 60, 3000)]
+    queries = np.r_[cand[:2000] + rng.normal(0, 0.8, (2000, 3)), rng.uniform(-50, 350, (500, 3))]
+    got = acc._nearest(cand, queries)
+    dist, want = cKDTree(cand).query(queries, distance_upper_bound=1.5)
+    want[~np.isfinite(dist)] = -1
+    assert (got >= 0).sum() > 1000 and (got < 0).sum() > 300  # both outcomes occur
+    np.testing.assert_array_equal(got, want)

@@ -8,6 +8,12 @@ least-squares velocity, and with ``motion_compensation`` older points are shifte
 velocity × age so a fast drone does not smear into a streak. The points of the last frames stay
 in a device ring; one kernel (kernels/gather.py) gathers every cluster's segments into the
 padded [C, n, 4] tensor the classifier reads without a copy.
+
+Cost per frame is linear in clusters, with no per-cluster Python: the association is a hash-grid
+kernel (exact float64 nearest within the gate), each frame stores its clusters' predecessor
+chains (built from the parents' chains), and velocities, segments and sums are whole-table NumPy
+over [clusters, steps]. Sums keep the order of the frame-by-frame version, so results are the same
+to the bit.
 """
 
 from __future__ import annotations
@@ -43,6 +49,8 @@ class _FrameClusters:
     velocity: np.ndarray = None  # float64 [K, 3]
     has_child: np.ndarray = None  # bool [K], a later cluster continues this one
     slot: int = 0  # ring slot holding `points`
+    chain_age: np.ndarray = None  # int64 [K, depth], frames back to step j of the chain (_NO_STEP past its end)
+    chain_idx: np.ndarray = None  # int64 [K, depth], cluster index of step j in that frame
 
     def __post_init__(self):
         k = len(self.count)
@@ -50,29 +58,52 @@ class _FrameClusters:
         self.has_child = np.zeros(k, bool) if self.has_child is None else self.has_child
 
 
+_NO_STEP = np.int64(1) << 40  # chain age past a chain's end: never < any max_age
+
+
+def _chain(history: list, parent: np.ndarray, parent_age: np.ndarray, depth: int):
+    """Predecessor chain of the newest frame's clusters: ages and indices [K, depth].
+
+    Step 0 is the cluster itself; step j + 1 is step j of the parent's (stored) chain, its age
+    raised by ``parent_age``. Computed once per frame from the parents' chains, so no frame is
+    walked again; ages along a chain rise strictly, so ``age < limit`` selects a prefix.
+    """
+    k = len(parent)
+    ages = np.full((k, depth), _NO_STEP, np.int64)
+    idx = np.zeros((k, depth), np.int64)
+    ages[:, 0] = 0
+    idx[:, 0] = np.arange(k)
+    if depth > 1:
+        # a parent found in the frame that just left the history ends the chain there
+        linked = (parent >= 0) & (parent_age < len(history))
+        for a in np.unique(parent_age[linked]):
+            sel = np.flatnonzero(linked & (parent_age == a))
+            frame = history[-1 - a]
+            ages[sel, 1:] = frame.chain_age[parent[sel], : depth - 1] + a
+            idx[sel, 1:] = frame.chain_idx[parent[sel], : depth - 1]
+    return ages, idx
+
+
 def _walk(history: list, max_age: np.ndarray):
     """Chains of the newest frame's clusters back through ``history`` (oldest .. newest).
 
-    Returns ages, indices and validity, each [K, L]: step j of cluster c is cluster
-    ``idx[c, j]`` of the frame ``ages[c, j]`` back; a chain stops at age ``max_age[c]``.
+    Returns ages, indices and validity, each [K, L] (L = len(history)): step j of cluster c is
+    cluster ``idx[c, j]`` of the frame ``ages[c, j]`` back; a chain stops at age ``max_age[c]``.
     """
     newest = history[-1]
-    k, depth = len(newest.count), len(history)
-    ages = np.zeros((k, depth), np.int64)
-    idx = np.zeros((k, depth), np.int64)
-    valid = np.zeros((k, depth), bool)
-    cur_age, cur_idx, ok = np.zeros(k, np.int64), np.arange(k), max_age > 0
-    for step in range(depth):
-        ages[:, step], idx[:, step], valid[:, step] = cur_age, cur_idx, ok
-        nxt_age, nxt_idx = np.zeros(k, np.int64), np.full(k, -1, np.int64)
-        for a in np.unique(cur_age[ok]):
-            sel = ok & (cur_age == a)
-            frame = history[-1 - a]
-            nxt_age[sel] = a + frame.parent_age[cur_idx[sel]]
-            nxt_idx[sel] = frame.parent[cur_idx[sel]]
-        ok = ok & (nxt_idx >= 0) & (nxt_age < np.minimum(max_age, depth))
-        cur_age, cur_idx = nxt_age, np.where(ok, nxt_idx, 0)
+    depth = len(history)
+    ages = np.ascontiguousarray(newest.chain_age[:, :depth])
+    idx = np.ascontiguousarray(newest.chain_idx[:, :depth])
+    valid = ages < np.minimum(max_age, depth)[:, None]
     return ages, idx, valid
+
+
+def _stacked(history: list, names: tuple):
+    """Per-cluster rows of every history frame, stacked newest first, and each age's first row."""
+    frames = history[::-1]  # age 0, 1, ...
+    base = np.zeros(len(frames) + 1, np.int64)
+    base[1:] = np.cumsum([len(f.count) for f in frames])
+    return base, [np.concatenate([getattr(f, n) for f in frames]) for n in names]
 
 
 def _split_input(result):
@@ -125,6 +156,7 @@ class Accumulator:
         self._history: deque[_FrameClusters] = deque(maxlen=self.depth)
         self._capacity = 0  # points per ring slot
         self._ring = None
+        self._grid, self._grid_dim = None, 0  # HashGrid of the association, built per query
 
     def reset(self):
         """Forgets the history (e.g. at a gap in the recording)."""
@@ -164,21 +196,29 @@ class Accumulator:
     def _add_frame(self, points, refl, offsets, labels, time_s) -> _FrameClusters:
         k = int(labels.max()) + 1 if len(labels) else 0
         member = labels >= 0
-        order = np.argsort(labels[member], kind="stable")
-        lab = labels[member][order]
+        lab = labels[member]
+        if len(lab) and not np.all(lab[1:] >= lab[:-1]):
+            # stable, so points keep their order within a cluster; 16-bit keys sort by radix
+            order = np.argsort(lab.astype(np.uint16) if k <= 1 << 16 else lab, kind="stable")
+            sel = np.flatnonzero(member)[order]
+            lab = lab[order]
+        else:  # already grouped (e.g. reduced clusters): no sort
+            sel = np.flatnonzero(member) if len(lab) != len(labels) else slice(None)
         pts4 = np.empty((len(lab), 4), np.float32)
-        pts4[:, :3] = points[member][order]
-        pts4[:, 3] = refl[member][order]
+        pts4[:, :3] = points[sel]
+        pts4[:, 3] = refl[sel]
         count = np.bincount(lab, minlength=k).astype(np.int32)
         start = (np.cumsum(count) - count).astype(np.int32)
-        sums = np.zeros((k, 3))
-        np.add.at(sums, lab, pts4[:, :3].astype(np.float64))
-        offs = np.ascontiguousarray(offsets[member][order])
+        # bincount adds in input order in float64, as np.add.at did, at a fraction of the cost
+        sums = np.stack([np.bincount(lab, weights=pts4[:, d].astype(np.float64), minlength=k) for d in range(3)], axis=1)
+        sums = sums.reshape(k, 3)
+        offs = np.array(offsets[sel], np.float32)  # a copy: the caller may reuse its arrays
         offset_sums = np.bincount(lab, weights=offs.astype(np.float64), minlength=k)
         centroid = sums / np.maximum(count, 1)[:, None]
         parent, parent_age = self._associate(centroid, time_s)
         cur = _FrameClusters(time_s, pts4, offs, offset_sums, start, count, sums, centroid, parent, parent_age)
         self._store(cur)
+        cur.chain_age, cur.chain_idx = _chain(list(self._history), parent, parent_age, self.depth)
         cur.velocity = self._velocity()
         return cur
 
@@ -191,8 +231,6 @@ class Accumulator:
         parent_age = np.zeros(k, np.int64)
         if k == 0:
             return parent, parent_age
-        from scipy.spatial import cKDTree
-
         for age, past in enumerate(reversed(self._history), start=1):
             open_ = np.flatnonzero(~past.has_child) if age > 1 else np.arange(len(past.count))
             todo = np.flatnonzero(parent < 0)
@@ -201,12 +239,51 @@ class Accumulator:
             if len(open_) == 0:
                 continue
             predicted = past.centroid[open_] + past.velocity[open_] * (time_s - past.time_s)
-            dist, j = cKDTree(predicted).query(centroid[todo], distance_upper_bound=self.config.gate_m)
-            hit = np.isfinite(dist)
+            j = self._nearest(predicted, centroid[todo])
+            hit = j >= 0
             parent[todo[hit]] = open_[j[hit]]
             parent_age[todo[hit]] = age
             past.has_child[open_[j[hit]]] = True
         return parent, parent_age
+
+    def _nearest(self, candidates: np.ndarray, queries: np.ndarray) -> np.ndarray:
+        """Index of the nearest of ``candidates`` [P, 3] within the gate for each of ``queries``
+        [Q, 3] (float64, m), -1 where none: a hash grid proposes, float64 decides."""
+        wp = self._wp
+        from liswarm.kernels.gather import match_nearest_predicted
+
+        gate = float(self.config.gate_m)
+        if len(candidates) * len(queries) <= 1 << 16:
+            # a few stragglers (older frames): all pairs on the host, the kernel's exact test
+            d = candidates[None, :, :] - queries[:, None, :]
+            d2 = (d * d).sum(axis=2)
+            j = np.argmin(d2, axis=1)  # the first of equal distances: the lower index
+            return np.where(d2[np.arange(len(queries)), j] < gate * gate, j, -1).astype(np.int64)
+        # float32 cells: widen the lookup by far more than the rounding of a coordinate
+        radius = gate * (1.0 + 1e-4) + 1e-3
+        # about eight cells per candidate: fewer alias far cells into each lookup, more cost a
+        # clear of every cell per build
+        dim = int(min(128, max(8, 2 ** np.ceil(np.log2(np.cbrt(8 * len(candidates)))))))
+        if self._grid is None or self._grid_dim != dim:
+            self._grid, self._grid_dim = wp.HashGrid(dim, dim, dim, device=self.device), dim
+        cand32 = wp.array(candidates.astype(np.float32), dtype=wp.vec3, device=self.device)
+        self._grid.build(cand32, radius)
+        out = wp.empty(len(queries), dtype=wp.int32, device=self.device)
+        wp.launch(
+            match_nearest_predicted,
+            dim=len(queries),
+            inputs=[
+                self._grid.id,
+                wp.array(np.ascontiguousarray(candidates, np.float64), dtype=wp.vec3d, device=self.device),
+                wp.array(np.ascontiguousarray(queries, np.float64), dtype=wp.vec3d, device=self.device),
+                wp.array(queries.astype(np.float32), dtype=wp.vec3, device=self.device),
+                radius,
+                wp.float64(gate * gate),
+            ],
+            outputs=[out],
+            device=self.device,
+        )
+        return out.numpy().astype(np.int64)
 
     def _velocity(self) -> np.ndarray:
         """Least-squares velocity [K, 3] of the newest clusters over their centroid chains."""
@@ -217,21 +294,31 @@ class Accumulator:
         if k == 0 or len(history) < 2:
             return velocity
         ages, idx, valid = _walk(history, np.full(k, len(history)))
-        t = np.zeros(ages.shape)
-        p = np.zeros(ages.shape + (3,))
-        for a in np.unique(ages[valid]):
-            sel = valid & (ages == a)
-            frame = history[-1 - a]
-            t[sel] = frame.time_s - newest.time_s
-            p[sel] = frame.centroid[idx[sel]]
+        depth = ages.shape[1]
+        base, (centroid,) = _stacked(history, ("centroid",))
+        times = np.array([f.time_s - newest.time_s for f in history[::-1]])  # by age
+        # past a chain's end: age clipped and row 0, then masked to +0.0 as before
+        a = np.where(valid, ages, 0)
+        t = np.where(valid, times[a], 0.0)  # [K, L]
+        rows = np.where(valid, base[a] + idx, 0).T  # [L, K]
         w = valid.astype(np.float64)
-        # weighted least-squares slope of position over time, per cluster
+        # weighted least-squares slope of position over time, per cluster. The [K, L] sums are
+        # numpy's own (pairwise) row sums; the [K, L, 3] ones, which numpy adds step by step,
+        # run as a loop over steps on contiguous [K, 3] slices: the same additions, faster
         sw = w.sum(axis=1)
         tm = (w * t).sum(axis=1) / sw
-        pm = (w[..., None] * p).sum(axis=1) / sw[:, None]
+        wt = w.T
+        p = [np.where(valid[:, s, None], centroid[rows[s]], 0.0) for s in range(depth)]  # L x [K, 3]
+        pm = wt[0][:, None] * p[0]
+        for s in range(1, depth):
+            pm += wt[s][:, None] * p[s]
+        pm /= sw[:, None]
         dt = (t - tm[:, None]) * w
         den = (dt * (t - tm[:, None])).sum(axis=1)
-        num = (dt[..., None] * (p - pm[:, None, :])).sum(axis=1)
+        dtt = dt.T
+        num = dtt[0][:, None] * (p[0] - pm)
+        for s in range(1, depth):
+            num += dtt[s][:, None] * (p[s] - pm)
         moving = den > 1e-12
         velocity[moving] = num[moving] / den[moving, None]
         return velocity
@@ -268,45 +355,50 @@ class Accumulator:
         n = self.config.sample_points
         history = list(self._history)  # oldest .. current
         ages, idx, valid = _walk(history, want.astype(np.int64))
-        seg_start, seg_count, seg_shift, seg_owner = [], [], [], []
-        sums = np.zeros((k, 3))
-        total = np.zeros(k, np.int64)
         used = valid.sum(axis=1).astype(np.int32)
-        for a in np.unique(ages[valid]):
-            sel = valid & (ages == a)
-            owner = np.nonzero(sel)[0]
-            j = idx[sel]
-            frame = history[-1 - a]
-            shift = np.zeros((len(j), 3))
-            if self.config.motion_compensation:
-                # every point moves to where the object was at the current frame's start:
-                # v * (t_now - t_frame) per segment here, - v * offset_s per point in the kernel
-                shift = cur.velocity[owner] * (cur.time_s - frame.time_s)
-            seg_start.append(frame.slot * self._capacity + frame.start[j])
-            seg_count.append(frame.count[j])
-            seg_shift.append(shift)
-            seg_owner.append(owner)
-            moved = shift * frame.count[j, None]
-            if self.config.motion_compensation:
-                moved -= cur.velocity[owner] * frame.offset_sums[j, None]
-            np.add.at(sums, owner, frame.sums[j] + moved)
-            np.add.at(total, owner, frame.count[j])
+        # segments in row-major (cluster, step) order: grouped by sample, oldest step last,
+        # the order the kernel walks them in
+        owner = np.nonzero(valid)[0]
+        a, j = ages[valid], idx[valid]  # a boolean mask reads row-major too
+        base, (start, count, fsums, offset_sums) = _stacked(history, ("start", "count", "sums", "offset_sums"))
+        slots = np.array([f.slot for f in history[::-1]], np.int64)  # by age
+        g = base[a] + j
+        seg_count = count[g]
+        seg_start = slots[a] * self._capacity + start[g]
+        seg_shift = np.zeros((len(g), 3))
+        if self.config.motion_compensation:
+            # every point moves to where the object was at the current frame's start:
+            # v * (t_now - t_frame) per segment here, - v * offset_s per point in the kernel
+            times = np.array([cur.time_s - f.time_s for f in history[::-1]])  # by age
+            seg_shift = cur.velocity[owner] * times[a][:, None]
+        moved = seg_shift * seg_count[:, None]
+        if self.config.motion_compensation:
+            moved -= cur.velocity[owner] * offset_sums[g, None]
+        term = fsums[g] + moved  # [S, 3]
+        seg_first = np.zeros(k + 1, np.int32)
+        seg_first[1:] = np.cumsum(used)
+        # per sample, step by step in age order: the same float sums as adding frame by frame
+        sums = np.zeros((k, 3))
+        for s in range(int(used.max(initial=0))):
+            rows = np.flatnonzero(used > s)
+            sums[rows] += term[seg_first[rows] + s]
+        total = np.bincount(owner, weights=seg_count, minlength=k).astype(np.int64) if len(owner) else np.zeros(k, np.int64)
         if total.max(initial=0) > np.iinfo(np.int32).max // max(n, 1):
             raise InputError(f"Accumulator: a cluster accumulated {int(total.max())} points, too many to sample")
-        owner = np.concatenate(seg_owner) if seg_owner else np.zeros(0, np.int64)
-        order = np.argsort(owner, kind="stable")  # segments grouped by sample
-        seg_first = np.zeros(k + 1, np.int32)
-        seg_first[1:] = np.cumsum(np.bincount(owner, minlength=k))
         centre = sums / np.maximum(total, 1)[:, None]
-        out = wp.zeros((k, n, 4), dtype=wp.float32, device=self.device)
         if k and len(owner):
-            cat = lambda parts, dt: np.ascontiguousarray(np.concatenate(parts)[order].astype(dt))  # noqa: E731
+            # a fresh buffer per frame: the caller may still hold the previous samples; every
+            # element is written by the kernel, so no zero fill
+            out = wp.empty((k, n, 4), dtype=wp.float32, device=self.device)
+            cat = lambda a, dt: np.ascontiguousarray(a, dtype=dt)  # noqa: E731
             arr = lambda a, dt: wp.array(a, dtype=dt, device=self.device)  # noqa: E731
-            from liswarm.kernels.gather import gather_cluster_points
+            from liswarm.kernels.gather import gather_cluster_points, gather_cluster_rows
 
+            # a thread per slot on a GPU; on the CPU backend (one thread) a thread per sample
+            cpu = wp.get_device(self.device).is_cpu
             wp.launch(
-                gather_cluster_points,
-                dim=(k, n),
+                gather_cluster_rows if cpu else gather_cluster_points,
+                dim=k if cpu else (k, n),
                 inputs=[
                     self._ring,
                     self._ring_offsets,
@@ -321,6 +413,8 @@ class Accumulator:
                 outputs=[out],
                 device=self.device,
             )
+        else:
+            out = wp.zeros((k, n, 4), dtype=wp.float32, device=self.device)
         return ClusterSamples(
             points=wp.to_torch(out),
             counts=np.minimum(total, n).astype(np.int32),
