@@ -7,6 +7,29 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 
+@wp.func
+def _write_slot(
+    points: wp.array(dtype=wp.vec4),
+    offsets: wp.array(dtype=wp.float32),
+    seg_shift: wp.array(dtype=wp.vec3),
+    sample_centre: wp.array(dtype=wp.vec3),
+    sample_velocity: wp.array(dtype=wp.vec3),
+    c: int,
+    j: int,
+    s: int,
+    i: int,
+    out: wp.array(dtype=wp.float32, ndim=3),
+):
+    """Slot j of sample c takes ring point i of segment s, motion-compensated and centred."""
+    p = points[i]
+    # the sensor fires each beam at its own time: undo the object's motion since the frame start
+    q = wp.vec3(p[0], p[1], p[2]) + seg_shift[s] - sample_velocity[c] * offsets[i] - sample_centre[c]
+    out[c, j, 0] = q[0]
+    out[c, j, 1] = q[1]
+    out[c, j, 2] = q[2]
+    out[c, j, 3] = p[3]
+
+
 @wp.kernel
 def gather_cluster_points(
     points: wp.array(dtype=wp.vec4),  # ring of cluster points: x, y, z [m], reflectivity
@@ -37,14 +60,7 @@ def gather_cluster_points(
     while v >= seg_count[s]:
         v -= seg_count[s]
         s += 1
-    i = seg_start[s] + v
-    p = points[i]
-    # the sensor fires each beam at its own time: undo the object's motion since the frame start
-    q = wp.vec3(p[0], p[1], p[2]) + seg_shift[s] - sample_velocity[c] * offsets[i] - sample_centre[c]
-    out[c, j, 0] = q[0]
-    out[c, j, 1] = q[1]
-    out[c, j, 2] = q[2]
-    out[c, j, 3] = p[3]
+    _write_slot(points, offsets, seg_shift, sample_centre, sample_velocity, c, j, s, seg_start[s] + v, out)
 
 
 @wp.kernel
@@ -85,13 +101,7 @@ def gather_cluster_rows(
         while v - base >= seg_count[s]:
             base += seg_count[s]
             s += 1
-        i = seg_start[s] + v - base
-        p = points[i]
-        q = wp.vec3(p[0], p[1], p[2]) + seg_shift[s] - sample_velocity[c] * offsets[i] - sample_centre[c]
-        out[c, j, 0] = q[0]
-        out[c, j, 1] = q[1]
-        out[c, j, 2] = q[2]
-        out[c, j, 3] = p[3]
+        _write_slot(points, offsets, seg_shift, sample_centre, sample_velocity, c, j, s, seg_start[s] + v - base, out)
 
 
 @wp.kernel
