@@ -24,7 +24,6 @@ if [[ $part == bench || $part == all ]]; then
   run classify python3 benchmarks/bench_classify.py --device cuda:0 --clusters 500,15000 --json "$res/classify_cuda.json"
 fi
 if [[ $part == eval || $part == all ]]; then
-  LIMIT=420 run show python3 benchmarks/eval_show.py --device cuda:0 --seconds 30 --fault-free-seconds 120 --json "$res/show_cuda.json"
-  run io python3 benchmarks/bench_io.py --json "$res/io_gpuhost_cpu.json"
+  LIMIT=420 run show python3 benchmarks/eval_show.py --device cuda:0 --seconds 30 --fault-free-seconds 120 --rmse-seconds 5 --json "$res/show_cuda.json"
 fi
 tar -C "$res" -czf "${OUT:-/tmp/out}/results-$part.tar.gz" .
