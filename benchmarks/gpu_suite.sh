@@ -13,7 +13,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 run() { local name=$1; shift; echo "=== $name: $*"; local t0=$SECONDS; timeout "${LIMIT:-240}" "$@" > "$res/$name.log" 2>&1; echo "rc=$? ${name} $((SECONDS-t0))s"; tail -n "${TAIL:-25}" "$res/$name.log"; }
 if [[ $part == tests || $part == all ]]; then
   LIMIT=300 TAIL=6 run tests_cuda env LISWARM_TEST_DEVICES=cuda:0 python3 -P -m pytest -q -m "not slow" -p no:cacheprovider \
-    tests/test_detect_dbscan.py tests/test_detect_capture.py tests/test_detect_preprocess.py tests/test_detect_reduce_downsample.py \
+    tests/test_detect_dbscan.py tests/test_detect_dbscan_dense.py tests/test_detect_capture.py tests/test_detect_preprocess.py tests/test_detect_reduce_downsample.py \
     tests/test_detect_pipeline.py tests/test_cluster_space.py tests/test_sim_raycast.py tests/test_runtime_stream.py tests/test_runtime_graph.py tests/test_recog_accumulate.py
 fi
 if [[ $part == bench || $part == all ]]; then
