@@ -138,3 +138,12 @@ def test_run_writes_a_rerun_recording(pcd_folder, tmp_path):
     rrd = tmp_path / "run.rrd"
     assert main(["run", str(pcd_folder), "--out", str(tmp_path / "o"), "--quiet", "--no-report", "--device", "cpu", "--rerun", str(rrd)]) == 0
     assert rrd.stat().st_size > 1000
+
+
+def test_simulate_then_run_scores_against_the_recorded_truth(tmp_path):
+    rec, out = tmp_path / "rec", tmp_path / "out"
+    assert main(["simulate", "--drones", "30", "--birds", "2", "--seconds", "1.5", "--out", str(rec), "--device", "cpu", "--quiet"]) == 0
+    assert main(["run", str(rec), "--out", str(out), "--device", "cpu", "--quiet", "--no-report"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 15 and summary["input"].startswith("simulated recording")
+    assert summary["metrics"]["gt_count"] > 0 and summary["fault_match"]["injected"] == 4
