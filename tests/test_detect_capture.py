@@ -83,6 +83,16 @@ def _check_against_references(res, eps=0.3, min_points=3):
 _SIZES = [(40, 4000), (3, 300), (0, 0), (1, 2), (70, 7000), (12, 900), (120, 12000), (5, 600)]
 
 
+
+def _replay_captured(det, frame, graphs: dict, device) -> None:
+    """Uploads ``frame`` and replays the detector's graph for its capacities (captured once per key)."""
+    det.upload(frame)
+    if det.graph_key() not in graphs:
+        with wp.ScopedCapture(device=device) as capture:
+            det.enqueue(det.points_in, det.refl_in, det.offset_in, det.count_in)
+        graphs[det.graph_key()] = capture.graph
+    wp.capture_launch(graphs[det.graph_key()])
+
 def test_enqueue_equals_plain_across_sizes_and_growth(device, rng):
     from liswarm.stages.detect import Detector
 
@@ -150,12 +160,7 @@ def test_other_preprocess_settings_and_no_downsampling(device, rng, pre):
     plain, det = Detector(cfg, capacity=500, device=device), Detector(cfg, capacity=500, device=device)
     graphs = {}
     for frame in frames:
-        det.upload(frame)
-        if det.graph_key() not in graphs:
-            with wp.ScopedCapture(device=device) as capture:
-                det.enqueue(det.points_in, det.refl_in, det.offset_in, det.count_in)
-            graphs[det.graph_key()] = capture.graph
-        wp.capture_launch(graphs[det.graph_key()])
+        _replay_captured(det, frame, graphs, device)
         got = det.collect(frame)
         _assert_same(plain.detect(frame), got, device)
         _check_against_references(got)
@@ -299,12 +304,7 @@ def test_simulated_show_frames_identical_through_both_paths(device):
     plain, det = Detector(Config(), capacity=1024, device=device), Detector(Config(), capacity=1024, device=device)
     graphs = {}
     for frame in frames:
-        det.upload(frame)
-        if det.graph_key() not in graphs:
-            with wp.ScopedCapture(device=device) as capture:
-                det.enqueue(det.points_in, det.refl_in, det.offset_in, det.count_in)
-            graphs[det.graph_key()] = capture.graph
-        wp.capture_launch(graphs[det.graph_key()])
+        _replay_captured(det, frame, graphs, device)
         got, want = det.collect(frame), plain.detect(frame)
         _assert_same(want, got, device)
         assert got.report["ground_plane"] is not None and got.clusters.cluster_count > 0
