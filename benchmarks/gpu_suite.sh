@@ -2,7 +2,7 @@
 # The GPU run of the device tool (see ../shared/device/README.md): after Warp is staged, installs
 # the project offline, runs the kernel tests on cuda:0 and every benchmark, and leaves the JSON and
 # logs in $OUT/results.tar.gz (the device tool brings back at most 8 files).
-#   usage: bash benchmarks/gpu_suite.sh PART   (PART = tests | bench | eval)
+#   usage: bash benchmarks/gpu_suite.sh PART   (PART = tests | cluster | bench | eval; cluster = the DBSCAN and detector benchmarks only)
 set -uo pipefail
 part=${1:-all}
 export PYTHONPATH=/root/warp-site:/tmp/site PYTHONUNBUFFERED=1
@@ -16,9 +16,11 @@ if [[ $part == tests || $part == all ]]; then
     tests/test_detect_dbscan.py tests/test_detect_dbscan_dense.py tests/test_detect_capture.py tests/test_detect_preprocess.py tests/test_detect_reduce_downsample.py \
     tests/test_detect_pipeline.py tests/test_cluster_space.py tests/test_sim_raycast.py tests/test_runtime_stream.py tests/test_runtime_graph.py tests/test_recog_accumulate.py
 fi
-if [[ $part == bench || $part == all ]]; then
+if [[ $part == bench || $part == cluster || $part == all ]]; then
   run cluster python3 benchmarks/bench_cluster.py --device cuda:0 --drones 150,500,10000,15000 --graph --kernel-timing --baseline-max-points 200000 --json "$res/cluster_cuda.json"
   run detector python3 benchmarks/bench_cluster.py --device cuda:0 --detector-graph --drones 150,500,5000,15000 --baseline-max-points 1 --json "$res/detector_cuda.json"
+fi
+if [[ $part == bench || $part == all ]]; then
   run sim python3 benchmarks/bench_sim.py --device cuda:0 --drones 150,500,15000 --json "$res/sim_cuda.json"
   run scale python3 benchmarks/bench_scale.py --device cuda:0 --json "$res/scale_cuda.json" --plot "$res/scale_cuda.png"
   run classify python3 benchmarks/bench_classify.py --device cuda:0 --clusters 500,15000 --json "$res/classify_cuda.json"

@@ -12,7 +12,7 @@ representable, a case random or grid-aligned data does not produce.)
 
 The sorted-cell kernels also use octant sub-cells (diagonal < eps; see liswarm/stages/cluster.py):
 parent -1 marks a non-core point, a dense sub-cell's points are hooked to its first sorted point,
-and the union pass handles a sub-cell's core points as one block.
+and the union runs a thread per sub-cell, each sub-cell's core points one node.
 """
 
 import warp as wp
@@ -295,6 +295,27 @@ def _lower_bound(keys: wp.array(dtype=wp.int64), n: int, key: wp.int64):
     return lo
 
 
+@wp.func
+def _lower_bound_from(keys: wp.array(dtype=wp.int64), lo: int, n: int, key: wp.int64):
+    # lower bound in [lo, n) by galloping from lo: O(log distance), for a key known to lie near
+    step = int(1)
+    hi = lo
+    while hi < n:
+        if keys[hi] >= key:
+            break
+        lo = hi + 1
+        hi = hi + step
+        step = step * 2
+    hi = wp.min(hi, n)
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if keys[mid] < key:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
 @wp.kernel
 def compute_cell_keys(
     points: wp.array(dtype=wp.vec3),  # [n] input order [m]
@@ -428,9 +449,15 @@ def find_neighbor_runs(
     ix = int(key >> (sh + sh)) - offset
     r = int(0)
     for dx in range(-1, 2):
+        m = int(0)
         for dy in range(-1, 2):
             hi_key = _pack_cell(ix + dx, iy + dy, iz + 1, bits)
-            m = _lower_bound(cell_key, cells, _pack_cell(ix + dx, iy + dy, iz - 1, bits))
+            lo_key = _pack_cell(ix + dx, iy + dy, iz - 1, bits)
+            if dy == -1:
+                m = _lower_bound(cell_key, cells, lo_key)
+            else:
+                # the next row (y + 1) starts a few occupied cells further on: gallop from here
+                m = _lower_bound_from(cell_key, m, cells, lo_key)
             b = int(0)
             e = int(0)
             # the row's (at most 3) occupied cells are consecutive in key order and in points
@@ -526,13 +553,11 @@ def union_core_points_cells(
     eps2_lo: float,
     eps2_hi: float,
     eps2_64: wp.float64,
-    sub_id: wp.array(dtype=wp.int32),
-    sub_begin: wp.array(dtype=wp.int32),
-    block_end: wp.array(dtype=wp.int32),  # from mark_core_points_cells
     order: wp.array(dtype=wp.int32),
     # outputs
     parent_out: wp.array(dtype=wp.int32),  # -1 marks a non-core point
 ):
+    # sub-cells off: a thread per core point, every earlier core neighbour candidate on its own
     i = wp.tid()
     if i >= point_count[0]:
         return
@@ -542,49 +567,110 @@ def union_core_points_cells(
     # any point that was ever an ancestor of i stays in i's set: a neighbour whose parent is one
     # of these witnesses is already joined, with no find and no distance test
     mate2 = i
-    own = sub_begin[sub_id[i] - 1]
-    if block_end[own] > 0:
-        # the core points of one sub-cell are all within eps of each other: join the first (dense
-        # sub-cells are hooked to it already); each sub-cell is then one set of core points
-        f = _first_core(parent_out, own, i)
-        if f < i and f != mate:
-            mate2 = _union(parent_out, order, i, f)
     p = points[i]
     c = cell_id[i] - 1
     for r in range(9):
         run = runs[c, r]
         # each core pair once, from its larger sorted index: runs are sorted, so clip them at i
+        for j in range(run[0], wp.min(run[1], i)):
+            pj = parent_out[j]
+            if pj >= 0 and pj != mate and pj != mate2 and pj != i:
+                if _within_eps(p, points[j], eps2_lo, eps2_hi, eps2_64):
+                    mate2 = _union(parent_out, order, i, j)
+
+
+@wp.func
+def _subcell_coord(key: wp.int64, bits: int):
+    # integer octant coordinates (2 * cell + octant) of a sorted key with 3 octant bits
+    offset = 1 << (bits - 1)
+    sh = wp.int64(bits)
+    mask = (wp.int64(1) << sh) - wp.int64(1)
+    c = key >> wp.int64(3)
+    o = int(key & wp.int64(7))
+    iz = int(c & mask) - offset
+    iy = int((c >> sh) & mask) - offset
+    ix = int(c >> (sh + sh)) - offset
+    return wp.vec3i(2 * ix + o // 4, 2 * iy + (o // 2) % 2, 2 * iz + o % 2)
+
+
+@wp.func
+def _subcell_gap(a: int, b: int, side: float, slack: float):
+    # a lower bound on the distance along one axis between points of sub-cells a and b [m]
+    g = wp.max(wp.abs(a - b) - 1, 0)
+    return wp.max(float(g) * side - slack, 0.0)
+
+
+@wp.kernel
+def union_core_subcells(
+    points: wp.array(dtype=wp.vec3),  # [n] cell-sorted [m]
+    keys: wp.array(dtype=wp.int64),  # [n] sorted keys, 3 octant bits
+    cell_id: wp.array(dtype=wp.int32),
+    runs: wp.array2d(dtype=wp.vec2i),
+    point_count: wp.array(dtype=wp.int32),  # [1] points
+    eps2_lo: float,
+    eps2_hi: float,
+    eps2_64: wp.float64,
+    sub_id: wp.array(dtype=wp.int32),
+    sub_begin: wp.array(dtype=wp.int32),
+    sub_end: wp.array(dtype=wp.int32),
+    block_end: wp.array(dtype=wp.int32),  # from mark_core_points_cells (sub-cells on)
+    order: wp.array(dtype=wp.int32),
+    bits: int,
+    side: float,  # sub-cell side [m]
+    slack: float,  # float32 binning slack per side [m]
+    # outputs
+    parent_out: wp.array(dtype=wp.int32),  # -1 marks a non-core point
+):
+    # a thread per occupied sub-cell: the core points of a sub-cell are mutually within eps, so
+    # each sub-cell is one node (its first core point, the smallest input index of them), joined
+    # to an earlier neighbouring sub-cell when some core pair of the two lies within eps
+    u = wp.tid()
+    n = point_count[0]
+    if n <= 0:
+        return
+    if u >= sub_id[n - 1]:
+        return
+    b = sub_begin[u]
+    e = sub_end[u]
+    f = _first_core(parent_out, b, e)
+    if f >= e:
+        return
+    for k in range(f + 1, e):
+        # only this thread writes these points (no other thread ever unions them), and the
+        # stable sort put f before them in input order
+        if parent_out[k] >= 0:
+            parent_out[k] = f
+    own = _subcell_coord(keys[b], bits)
+    gap2 = eps2_hi
+    c = cell_id[b] - 1
+    for r in range(9):
+        run = runs[c, r]
         j = run[0]
-        e = wp.min(run[1], i)
-        while j < e:
+        stop = wp.min(run[1], b)  # each pair of sub-cells once, from the later one
+        while j < stop:
             de = block_end[j]
-            if de > 0:
-                # j starts another sub-cell (its core points one set, or being joined by their own
-                # threads): one witness test for all of it, else its core points until the first
-                # within eps
-                if j != own:
-                    f = _first_core(parent_out, j, de)
-                    if f < de:
-                        pf = parent_out[f]
-                        if pf != mate and pf != mate2 and pf != i:
-                            rf = _find_root(parent_out, f)
-                            ri = _find_root(parent_out, i)
-                            if rf == ri:
-                                mate2 = ri
-                            else:
-                                for k in range(f, de):
-                                    if parent_out[k] >= 0:
-                                        if _within_eps(p, points[k], eps2_lo, eps2_hi, eps2_64):
-                                            mate2 = _union(parent_out, order, i, k)
+            t = _subcell_coord(keys[j], bits)
+            gx = _subcell_gap(own[0], t[0], side, slack)
+            gy = _subcell_gap(own[1], t[1], side, slack)
+            gz = _subcell_gap(own[2], t[2], side, slack)
+            if gx * gx + gy * gy + gz * gz <= gap2:
+                g = _first_core(parent_out, j, de)
+                if g < de:
+                    if _find_root(parent_out, g) != _find_root(parent_out, f):
+                        joined = int(0)
+                        for s in range(f, e):
+                            if parent_out[s] >= 0:
+                                p = points[s]
+                                for q in range(g, de):
+                                    if parent_out[q] >= 0:
+                                        if _within_eps(p, points[q], eps2_lo, eps2_hi, eps2_64):
+                                            joined = 1
                                             break
-                j = de
-            else:
-                # sub-cells off: every core neighbour candidate on its own
-                pj = parent_out[j]
-                if pj >= 0 and pj != mate and pj != mate2 and pj != i:
-                    if _within_eps(p, points[j], eps2_lo, eps2_hi, eps2_64):
-                        mate2 = _union(parent_out, order, i, j)
-                j += 1
+                            if joined != 0:
+                                break
+                        if joined != 0:
+                            _union(parent_out, order, f, g)
+            j = de
 
 
 @wp.kernel

@@ -16,11 +16,12 @@ Two neighbour searches give the same labels:
   hold the point's octant sub-cell (side cell/2, diagonal < eps): a sub-cell of at least
   ``min_points`` points is dense, all its points core and one set (hooked to its first sorted
   point, the smallest input index as the sort is stable) with no counting. The core points of any
-  sub-cell are mutually within eps, so each joins its sub-cell's first core point and the union
-  pass treats every other sub-cell as one block: one same-set check (non-core points carry parent
-  -1; a thread keeps past ancestors as same-set witnesses), else its core points only until the
-  first within eps. Sub-cells switch off when the key lacks 3 spare bits or float32 binning
-  slack (far coordinates, tiny eps) could push an octant's diagonal past eps.
+  sub-cell are mutually within eps, so the union runs a thread per sub-cell: its core points join
+  its first core point, and it is joined to each earlier sub-cell of the 27 cells whose box lies
+  within eps, unless already in one set, as soon as one core pair is within eps (non-core points
+  carry parent -1). Sub-cells switch off when the key lacks 3 spare bits or float32 binning
+  slack (far coordinates, tiny eps) could push an octant's diagonal past eps; the union then runs
+  a thread per core point.
 - ``"hashgrid"``: `wp.HashGrid` with cell = eps and 27-cell queries, on points gathered into cell
   order and the grid rebuilt (coherent reads). Used automatically when the coordinate bound needs
   more than 21 key bits per axis (e.g. eps 1 mm at 4 km).
@@ -228,9 +229,17 @@ class DBSCAN:
             wp.launch(k.mark_core_points_cells, dim=n,
                       inputs=[*near, self.min_points, self.sub_id, self.sub_begin, self.sub_end, 1 if shift else 0],
                       outputs=[core_s, self.parent, self.block_end], device=dev)
-            wp.launch(k.union_core_points_cells, dim=n,
-                      inputs=[*near, self.sub_id, self.sub_begin, self.block_end, order],
-                      outputs=[self.parent], device=dev)
+            if shift:
+                # a thread per sub-cell; sub-cell pairs whose boxes lie more than eps apart skip
+                # their distance tests (box gaps widened by the float32 binning slack)
+                wp.launch(k.union_core_subcells, dim=n,
+                          inputs=[spts, self.keys, self.cell_id, self.runs, count_dev, lo, hi, e64, self.sub_id,
+                                  self.sub_begin, self.sub_end, self.block_end, order, bits,
+                                  0.5 * radius * (1.0 - 1e-6), 2e-6 * float(coordinate_bound)],
+                          outputs=[self.parent], device=dev)
+            else:
+                wp.launch(k.union_core_points_cells, dim=n, inputs=[*near, order], outputs=[self.parent],
+                          device=dev)
         else:
             # build, gather into cell order, rebuild on the sorted points: neighbour loops then
             # read contiguous memory (one grid object, so a captured graph sees one descriptor)
