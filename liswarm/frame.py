@@ -48,6 +48,15 @@ class Frame:
     source: str = field(default="", compare=False)
 
     def __post_init__(self):
+        self._check_layout()
+        if not np.isfinite(self.points).all():
+            raise InputError(
+                "Frame.points: contains NaN/inf rows; build frames with Frame.from_arrays, "
+                "which drops and counts them"
+            )
+        self._check_time()
+
+    def _check_layout(self) -> None:
         _check_array("points", self.points, np.float32, 2, 3)
         n = self.points.shape[0]
         for name in ("reflectivity", "offset_s"):
@@ -58,13 +67,24 @@ class Frame:
             _check_array("truth", self.truth, np.int32, 1)
             if self.truth.shape[0] != n:
                 raise InputError(f"Frame.truth: has {self.truth.shape[0]} rows, points has {n}")
-        if not np.isfinite(self.points).all():
-            raise InputError(
-                "Frame.points: contains NaN/inf rows; build frames with Frame.from_arrays, "
-                "which drops and counts them"
-            )
+
+    def _check_time(self) -> None:
         if not np.isfinite(self.time_s):
             raise InputError(f"Frame.time_s: must be finite, got {self.time_s}")
+
+    @classmethod
+    def _of_finite_points(cls, points, reflectivity, offset_s, *, time_s: float, index: int,
+                          dropped_invalid: int = 0, dropped_empty: int = 0, source: str = "") -> Frame:
+        """`Frame(...)` for points the caller has just made finite (the readers of `liswarm.io`,
+        which drop and count NaN/inf rows while decoding): the same frame and checks, without the
+        constructor's second NaN/inf pass over every point."""
+        frame = cls.__new__(cls)
+        frame.points, frame.reflectivity, frame.offset_s = points, reflectivity, offset_s
+        frame.time_s, frame.index, frame.truth = time_s, index, None
+        frame.dropped_invalid, frame.dropped_empty, frame.source = dropped_invalid, dropped_empty, source
+        frame._check_layout()
+        frame._check_time()
+        return frame
 
     @property
     def point_count(self) -> int:

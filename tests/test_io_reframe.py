@@ -90,3 +90,35 @@ def test_frames_own_writeable_arrays(tmp_path):
         for a in (f.points, f.reflectivity, f.offset_s):
             assert a.flags.writeable and a.flags.c_contiguous
         f.points[0] = 0.0
+
+
+def test_frame_of_finite_points_is_the_constructor_without_its_nan_pass(rng):
+    pts = rng.uniform(-5, 5, (50, 3)).astype(np.float32)
+    refl, offs = rng.uniform(0, 255, 50).astype(np.float32), rng.uniform(0, 0.1, 50).astype(np.float32)
+    kw = dict(time_s=3.0, index=7, dropped_invalid=2, dropped_empty=5, source="s")
+    a = Frame(points=pts, reflectivity=refl, offset_s=offs, **kw)
+    b = Frame._of_finite_points(pts, refl, offs, **kw)
+    assert vars(a).keys() == vars(b).keys()
+    for name, value in vars(a).items():
+        if isinstance(value, np.ndarray):
+            np.testing.assert_array_equal(getattr(b, name), value)
+        else:
+            assert getattr(b, name) == value, name
+    bad_layouts = [(pts.astype(np.float64), refl, offs), (pts, refl[:-1], offs), (pts[:, :2], refl, offs)]
+    for args in bad_layouts:
+        with pytest.raises(InputError):
+            Frame._of_finite_points(*args, time_s=0.0, index=0)
+    with pytest.raises(InputError):
+        Frame._of_finite_points(pts, refl, offs, time_s=float("nan"), index=0)
+
+
+def test_make_frame_finite_offsets_skips_only_a_check(rng):
+    pts = rng.uniform(-5, 5, (200, 3)).astype(np.float32)
+    pts[[3, 50]] = np.nan
+    pts[[7, 8]] = 0.0
+    offs = rng.uniform(0, 0.1, 200).astype(np.float32)
+    a = make_frame(pts, None, offs, time_s=1.0, index=0, source="s")
+    b = make_frame(pts, None, offs, time_s=1.0, index=0, source="s", finite_offsets=True)
+    for name in ("points", "reflectivity", "offset_s"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert (a.dropped_invalid, a.dropped_empty) == (b.dropped_invalid, b.dropped_empty) == (2, 2)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
@@ -59,6 +60,7 @@ class Cloud:
         offset_s: [N] time after the frame start [s], or None.
         time_s: frame start [s] when the file carries it, else None (the caller numbers frames).
         dropped_empty: rows the reader already dropped as (0, 0, 0) padding.
+        finite_offsets: True when the reader knows every offset is finite (skips that pass).
     """
 
     points: np.ndarray
@@ -66,6 +68,7 @@ class Cloud:
     offset_s: np.ndarray | None = None
     time_s: float | None = None
     dropped_empty: int = 0
+    finite_offsets: bool = False
 
 
 def split_time_field(values: np.ndarray, *, integer_ns: bool | None = None) -> tuple[np.ndarray, float | None]:
@@ -74,7 +77,8 @@ def split_time_field(values: np.ndarray, *, integer_ns: bool | None = None) -> t
     Integer fields are nanoseconds (Ouster `t`, Livox `offset_time`); float fields are seconds,
     unless their magnitude only makes sense as nanoseconds (> 1e11). Values up to
     `RELATIVE_TIME_MAX_S` are offsets within the sweep; larger ones are absolute times, and the
-    frame then starts at the earliest point.
+    frame then starts at the earliest point. `values` itself comes back (no copy) only when they
+    are such offsets already, their min and max found finite: then every value is finite.
     """
     if integer_ns is None:
         integer_ns = values.dtype.kind in "iu"
@@ -95,7 +99,8 @@ def split_time_field(values: np.ndarray, *, integer_ns: bool | None = None) -> t
 
 
 def make_frame(points, reflectivity=None, offset_s=None, *, time_s: float, index: int, source: str,
-               dropped_invalid: int = 0, dropped_empty: int = 0, finite: bool = False) -> Frame:
+               dropped_invalid: int = 0, dropped_empty: int = 0, finite: bool = False, clean: bool = False,
+               finite_offsets: bool = False) -> Frame:
     """`Frame.from_arrays(..., drop_zero_rows=True)` for reader output, column-wise for speed.
 
     Same rules: rows with a NaN/inf coordinate or offset are dropped and counted in
@@ -103,7 +108,9 @@ def make_frame(points, reflectivity=None, offset_s=None, *, time_s: float, index
     missing offsets 0. Tests compare it with `Frame.from_arrays`. It tests the three columns
     separately because NumPy's row-wise ``all(axis=1)`` over [N, 3] runs ~10x slower.
     ``finite=True`` says the caller knows every coordinate and offset is finite (integer file
-    data times a scale), which skips the NaN/inf pass.
+    data times a scale), which skips the NaN/inf pass; ``clean=True`` says no row is (0, 0, 0)
+    (the reader dropped them), which skips that pass; ``finite_offsets=True`` says the same of
+    the offsets alone.
     """
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] != 3 or pts.dtype.kind not in "fiu":
@@ -117,7 +124,8 @@ def make_frame(points, reflectivity=None, offset_s=None, *, time_s: float, index
     if refl.shape != (n,) or offs.shape != (n,):
         raise InputError(f"{source}: reflectivity/offset_s must have {n} rows, got {refl.shape} and {offs.shape}")
     keep = None  # None: every row finite
-    if not finite and not (np.isfinite(pts).all() and (offset_s is None or np.isfinite(offs).all())):
+    if not finite and not (np.isfinite(pts).all() and (offset_s is None or finite_offsets
+                                                         or np.isfinite(offs).all())):
         keep = np.isfinite(pts[:, 0])
         keep &= np.isfinite(pts[:, 1])
         keep &= np.isfinite(pts[:, 2])
@@ -127,7 +135,7 @@ def make_frame(points, reflectivity=None, offset_s=None, *, time_s: float, index
     empty = 0
     # no coordinate is 0 (one fast reduction) → no (0, 0, 0) row; Livox frames (`finite`) usually
     # hold padding rows, so they skip this test
-    if finite or not pts.all():
+    if not clean and (finite or not pts.all()):
         # (x, y, z) == 0 row by row: compare all at once, then AND the three bytes of each row
         eq = (pts == 0).view(np.uint8).reshape(n, 3)
         zero = eq[:, 0] & eq[:, 1]
@@ -141,8 +149,10 @@ def make_frame(points, reflectivity=None, offset_s=None, *, time_s: float, index
     if invalid or empty:
         pts, refl, offs = _select_rows(pts, keep), refl[keep], offs[keep]
     pts, refl, offs = (_owned(a) for a in (pts, refl, offs))
-    return Frame(points=pts, reflectivity=refl, offset_s=offs, time_s=float(time_s), index=int(index),
-                 dropped_invalid=invalid + dropped_invalid, dropped_empty=empty + dropped_empty, source=source)
+    # every row left is finite (checked above, or promised by `finite`): no second pass in Frame
+    return Frame._of_finite_points(pts, refl, offs, time_s=float(time_s), index=int(index),
+                                   dropped_invalid=invalid + dropped_invalid, dropped_empty=empty + dropped_empty,
+                                   source=source)
 
 
 def _owned(a: np.ndarray) -> np.ndarray:
@@ -161,10 +171,10 @@ def _select_rows(pts: np.ndarray, keep: np.ndarray) -> np.ndarray:
 def cloud_to_frame(cloud: Cloud, *, index: int, default_time_s: float, source: str) -> Frame:
     """A `Frame` from a reader's cloud: drops and counts NaN/inf and (0, 0, 0) rows."""
     time_s = default_time_s if cloud.time_s is None else cloud.time_s
-    if not np.isfinite(time_s):
+    if not math.isfinite(time_s):
         raise InputError(f"{source}: frame time is not finite ({time_s})")
     return make_frame(cloud.points, cloud.reflectivity, cloud.offset_s, time_s=time_s, index=index, source=source,
-                      dropped_empty=cloud.dropped_empty)
+                      dropped_empty=cloud.dropped_empty, finite_offsets=cloud.finite_offsets)
 
 
 @dataclass
@@ -176,12 +186,19 @@ class Chunk:
         reflectivity: [N] 0-255 or None.
         time_s: [N] float64 absolute time of each point [s].
         finite: True when the reader guarantees every coordinate and time is finite.
+        clean: True when the reader has already dropped every (0, 0, 0) row (skips that pass).
+        ordered: True when the reader knows `time_s` never decreases (skips that pass).
+        empty_time_s: [M] float64 times of the (0, 0, 0) rows the reader dropped, or None; each
+            is counted in `Frame.dropped_empty` of its frame, as if it had stayed in `points`.
     """
 
     points: np.ndarray
     reflectivity: np.ndarray | None
     time_s: np.ndarray
     finite: bool = False  # the reader guarantees finite points and times (skips the NaN/inf pass)
+    clean: bool = False
+    ordered: bool = False
+    empty_time_s: np.ndarray | None = None
 
 
 def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> Iterator[Frame]:
@@ -192,9 +209,12 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
     emitted once a point more than one period past their end has been seen, which tolerates
     packages that arrive slightly out of order (several LiDARs in one file). A point older than
     an emitted frame is dropped and counted in that next frame's `dropped_invalid`. Bins with no
-    points are skipped; `index` counts the frames emitted. Time-ordered chunks (and, for chunks
-    marked `finite`, chunks whose times only step back within a frame) are cut by binary search
-    into slices; other chunks get per-point frame numbers and, if needed, one stable sort.
+    points are skipped; `index` counts the frames emitted. (0, 0, 0) rows a reader already dropped
+    (`Chunk.empty_time_s`) are counted in their frame's `dropped_empty` as if they were still
+    there: a bin holding only such rows still gives a frame, with no points. Time-ordered chunks
+    (and, for chunks marked `finite`, chunks whose times only step back within a frame) are cut by
+    binary search into slices, each chunk on its own (only a frame spanning chunks is copied);
+    other chunks get per-point frame numbers and, if needed, one stable sort.
     """
     if not (frame_period_s > 0 and np.isfinite(frame_period_s)):
         raise InputError(f"frame_period_s: must be a positive number, got {frame_period_s}")
@@ -208,6 +228,8 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
 
     inv_period = 1.0 / period
     all_finite = True  # every chunk so far promised finite points and times
+    all_clean = True  # every chunk so far had its (0, 0, 0) rows dropped already
+    empty_bins: list[np.ndarray] = []  # frame numbers of dropped (0, 0, 0) rows not yet counted
 
     def bins_of(t: np.ndarray) -> np.ndarray:
         # a point on a boundary (k·P up to float rounding) opens frame k, not k-1
@@ -250,24 +272,128 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
         rest = runs[runs > cut] - cut
         return rest if rest.size else None
 
-    def frame_of(pts, refl, t, a, b, bin_k):
+    def frame_of(pts, refl, t, a, b, bin_k, empty, monotone):
         nonlocal index, late
         start = float(bin_k) * period
         offs = np.empty(b - a, np.float32)
         np.subtract(t[a:b], start, out=offs, casting="unsafe")  # float64 difference, rounded once
-        if b > a and offs.min() < 0:  # boundary points (within _BIN_EPS) start at 0
+        if b > a and (offs[0] if monotone else offs.min()) < 0:  # boundary points (within _BIN_EPS) start at 0
             np.maximum(offs, 0.0, out=offs)
         frame = make_frame(pts[a:b], None if refl is None else refl[a:b], offs, time_s=start, index=index,
-                           source=source, dropped_invalid=late, finite=all_finite)
+                           source=source, dropped_invalid=late, dropped_empty=empty, finite=all_finite,
+                           clean=all_clean)
         late = 0
         index += 1
         return frame
 
+    def take_empties(e: np.ndarray | None) -> int | None:
+        """Keeps the frame numbers of dropped (0, 0, 0) rows; returns the largest, or None."""
+        nonlocal late
+        if e is None or e.size == 0:
+            return None
+        usable = np.abs(e) * inv_period < _BIN_MAX  # NaN fails too
+        if not usable.all():
+            late += int(e.size - np.count_nonzero(usable))
+            e = e[usable]
+        eb = bins_of(e)
+        if emitted_upto is not None and eb.size and int(eb.min()) < emitted_upto:
+            old = eb < emitted_upto
+            late += int(np.count_nonzero(old))
+            eb = eb[~old]
+        if eb.size == 0:
+            return None
+        empty_bins.append(eb)
+        return int(eb.max())
+
     def emit(upto_bin: int | None) -> Iterator[Frame]:
+        """Frames of every bin below `upto_bin` (all when None), the dropped (0, 0, 0) rows merged in."""
+        nonlocal empty_bins
+        specs = split(upto_bin) if pending else []
+        ready = np.concatenate(empty_bins) if empty_bins else np.empty(0, np.int64)
+        if upto_bin is not None and ready.size:
+            rest = ready[ready >= upto_bin]
+            ready = ready[ready < upto_bin]
+            empty_bins = [rest] if rest.size else []
+        else:
+            empty_bins = []
+        e_bins, e_counts = (np.unique(ready, return_counts=True) if ready.size else ((), ()))
+        e_bins, e_counts = list(map(int, e_bins)), list(map(int, e_counts))
+        i = 0
+        for pts, refl, t, a, b, k, monotone in specs:
+            while i < len(e_bins) and e_bins[i] < k:  # a bin of (0, 0, 0) rows only
+                yield empty_frame(e_bins[i], e_counts[i])
+                i += 1
+            empty = 0
+            if i < len(e_bins) and e_bins[i] == k:
+                empty = e_counts[i]
+                i += 1
+            yield frame_of(pts, refl, t, a, b, k, empty, monotone)
+        for k, c in zip(e_bins[i:], e_counts[i:]):
+            yield empty_frame(k, c)
+
+    def empty_frame(bin_k: int, empty: int) -> Frame:
+        nonlocal index, late
+        none = np.empty(0, np.float32)
+        frame = make_frame(np.empty((0, 3), np.float32), none if has_refl else None, none,
+                           time_s=float(bin_k) * period, index=index, source=source, dropped_invalid=late,
+                           dropped_empty=empty, finite=True, clean=True)
+        late = 0
+        index += 1
+        return frame
+
+    def joins_ordered(parts) -> bool:
+        """Frame-ordered parts stay so when joined; a step back at a join is allowed like one inside."""
+        for i in range(len(parts) - 1):
+            last, first = parts[i][2][-1], parts[i + 1][2][0]
+            if last > first and not (all_finite and no_boundary_between(np.array([first]), np.array([last]))):
+                return False
+        return True
+
+    def split_ordered(parts, upto_bin: int | None):
+        """`split` for several frame-ordered parts: each is cut on its own, so only a frame that
+        spans parts is copied (joining them all would copy every point). None after a time jump."""
         nonlocal pending
-        if not pending:
-            return
+        spans = [(int(bins_of(p[2][:1])[0]), int(bins_of(p[2][-1:])[0])) for p in parts]
+        if any(b1 - b0 >= 4096 for b0, b1 in spans):
+            return None
+        pieces, rest = [], []  # (bin, part, first row, end row); what stays pending
+        for i, ((pts, refl, t, _, runs), (b0, b1)) in enumerate(zip(parts, spans)):
+            cut = t.size if upto_bin is None else int(count_below(t, runs, boundary(upto_bin)))
+            if cut < t.size:
+                rest.append((pts[cut:], None if refl is None else refl[cut:], t[cut:], None, runs_after(runs, cut)))
+            if cut == 0:
+                continue
+            edges = np.r_[0, np.minimum(count_below(t, runs, boundary(np.arange(b0 + 1, b1 + 1))), cut), cut]
+            ks = np.flatnonzero(edges[1:] > edges[:-1])
+            pieces += zip((b0 + ks).tolist(), [i] * ks.size, edges[ks].tolist(), edges[ks + 1].tolist())
+        pending = rest
+        specs = []
+        j = 0
+        while j < len(pieces):
+            e = j + 1
+            while e < len(pieces) and pieces[e][0] == pieces[j][0]:
+                e += 1
+            if e == j + 1:
+                k, i, a, b = pieces[j]
+                specs.append((parts[i][0], parts[i][1], parts[i][2], a, b, k, parts[i][4] is None))
+            else:  # one frame over several parts
+                group = [(parts[i], a, b) for _, i, a, b in pieces[j:e]]
+                pts = np.concatenate([p[0][a:b] for p, a, b in group])
+                refl = None if not has_refl else np.concatenate([p[1][a:b] for p, a, b in group])
+                t = np.concatenate([p[2][a:b] for p, a, b in group])
+                specs.append((pts, refl, t, 0, t.size, pieces[j][0], False))
+            j = e
+        return specs
+
+    def split(upto_bin: int | None):
+        """Frames (points, reflectivity, times, first row, end row, bin, times sorted) of the
+        pending points below `upto_bin`, in bin order; the rest stays pending."""
+        nonlocal pending
         parts = pending
+        if len(parts) > 1 and all(p[3] is None for p in parts) and joins_ordered(parts):
+            specs = split_ordered(parts, upto_bin)
+            if specs is not None:
+                return specs
         runs = None
         if len(parts) == 1:
             pts, refl, t, bins, runs = parts[0]
@@ -301,12 +427,12 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
                 pending = [(pts[split:], None if refl is None else refl[split:], t[split:], None,
                             runs_after(runs, split))] if split < t.size else []
                 if split == 0:
-                    return
+                    return []
                 below = count_below(t, runs, boundary(np.arange(b0 + 1, b1 + 1)))
                 edges = np.r_[0, np.minimum(below, split), split]
-                for k in np.flatnonzero(edges[1:] > edges[:-1]):
-                    yield frame_of(pts, refl, t, int(edges[k]), int(edges[k + 1]), b0 + int(k))
-                return
+                ks = np.flatnonzero(edges[1:] > edges[:-1])
+                return [(pts, refl, t, a, b, k, runs is None)
+                        for a, b, k in zip(edges[ks].tolist(), edges[ks + 1].tolist(), (b0 + ks).tolist())]
             bins = bins_of(t)  # a time jump inside the chunk: per-point bins
         if bins.size > 1 and (bins[1:] < bins[:-1]).any():  # out-of-order packages: sort once
             order = np.argsort(bins, kind="stable")
@@ -317,17 +443,20 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
         pending = [(pts[split:], None if refl is None else refl[split:], t[split:], bins[split:], None)] \
             if split < bins.size else []
         if split == 0:
-            return
+            return []
         r_bins = bins[:split]
         cuts = np.r_[0, np.flatnonzero(r_bins[1:] != r_bins[:-1]) + 1, split]
-        for a, b in zip(cuts[:-1].tolist(), cuts[1:].tolist()):
-            yield frame_of(pts, refl, t, a, b, int(r_bins[a]))
+        return [(pts, refl, t, a, b, k, False)
+                for a, b, k in zip(cuts[:-1].tolist(), cuts[1:].tolist(), r_bins[cuts[:-1]].tolist())]
 
-    for chunk in chunks:
+    def take_points(chunk: Chunk) -> int | None:
+        """Queues a chunk's points (late ones counted); returns their largest frame number, or None."""
+        nonlocal late, all_finite, all_clean, has_refl
         t = chunk.time_s
         if t.size == 0:
-            continue
+            return None
         all_finite = all_finite and chunk.finite
+        all_clean = all_clean and chunk.clean
         if has_refl is None:
             has_refl = chunk.reflectivity is not None
         refl = chunk.reflectivity if has_refl else None
@@ -336,7 +465,7 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
         pts = chunk.points
         # sorted and finite (NaN fails the comparison) within the int64 frame range: no per-point bins
         runs = None
-        ordered = t.size < 2
+        ordered = t.size < 2 or chunk.ordered
         if not ordered and chunk.finite:  # no NaN: a step back is the only way to be unsorted
             down = np.flatnonzero(t[1:] < t[:-1])
             ordered = down.size == 0
@@ -357,7 +486,7 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
                 refl = None if refl is None else refl[cut:]
                 runs = runs_after(runs, cut)
                 if t.size == 0:
-                    continue
+                    return None
             pending.append((pts, refl, t, None, runs))
         else:
             scaled = t * inv_period
@@ -367,7 +496,7 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
                 pts, t = _select_rows(pts, finite), t[finite]
                 refl = None if refl is None else refl[finite]
                 if t.size == 0:
-                    continue
+                    return None
             bins = bins_of(t)
             if emitted_upto is not None and int(bins.min()) < emitted_upto:  # older than an emitted frame
                 valid = bins >= emitted_upto
@@ -375,11 +504,17 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
                 pts, t, bins = _select_rows(pts, valid), t[valid], bins[valid]
                 refl = None if refl is None else refl[valid]
                 if t.size == 0:
-                    continue
+                    return None
             hi = int(bins.max())
             pending.append((pts, refl, t, bins, None))
+        return hi
+
+    for chunk in chunks:
+        his = [h for h in (take_empties(chunk.empty_time_s), take_points(chunk)) if h is not None]
+        if not his:
+            continue
         # one period of slack for out-of-order packages before a bin is closed
-        upto = hi - 1
+        upto = max(his) - 1
         if emitted_upto is None or upto > emitted_upto:
             yield from emit(upto)
             emitted_upto = upto

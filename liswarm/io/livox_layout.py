@@ -242,27 +242,85 @@ def _frame_packages(path, buf, base: np.ndarray, start: int, end: int, major: in
     return out
 
 
+def _batch_packages(path, buf, base: np.ndarray, starts: list[int], ends: list[int], major: int) -> np.ndarray:
+    """Offsets of the packages of several frames (first package byte, end byte each), file order.
+
+    The first package is checked in full; every frame that is a whole number of packages of its
+    size whose key bytes (data type, and length in v2) all equal its own is then taken at once,
+    with one gather of those bytes: that is what the header-by-header walk would find there. Any
+    other frame is walked run by run (`_frame_packages`), in file order, so the first bad package
+    raises as it would in a plain walk.
+    """
+    lo, hi = np.asarray(starts, np.int64), np.asarray(ends, np.int64)
+    filled = np.flatnonzero(hi > lo)
+    if filled.size == 0:
+        return np.empty(0, np.int64)
+    f0 = int(filled[0])
+    stride = _package_size(path, buf, starts[f0], ends[f0], major)
+    tail, width = (10, 1) if major == 1 else (17, 5)  # data_type (v1) or data_type + length (v2)
+    count = (hi - lo) // stride
+    whole = count * stride == hi - lo
+    # the key bytes as the low bytes of an unaligned u64 at each package (inside its header)
+    words = np.ndarray((base.size - 7,), "<u8", buffer=base, strides=(1,))
+    mask = np.uint64((1 << 8 * width) - 1)
+    key = words[starts[f0] + tail] & mask
+    for _ in range(2):
+        k = np.where(whole, count, 0)
+        first = np.cumsum(k) - k  # index of each frame's first package among the candidates
+        offs = np.repeat(lo - stride * first, k) + stride * np.arange(int(k.sum()), dtype=np.int64)
+        keys = words[offs + tail]
+        keys &= mask
+        odd = np.flatnonzero(keys != key)
+        if odd.size == 0:
+            break
+        # a frame with another package kind (IMU, another length) is walked instead
+        whole[np.unique(np.searchsorted(first, odd, side="right") - 1)] = False
+    if whole.all():
+        return offs
+    out, at = [], 0
+    for f in np.flatnonzero(~whole).tolist():
+        out.append(offs[at : first[f]])  # the frames taken before f (f itself has none)
+        out.extend(_frame_packages(path, buf, base, starts[f], ends[f], major))
+        at = int(first[f])
+    out.append(offs[at:])
+    return np.concatenate(out)
+
+
 def _frames(path, buf, size: int, header: LivoxHeader) -> Iterator[np.ndarray]:
-    """Yields batches of package offsets, frame by frame, checking every frame header."""
+    """Yields batches of package offsets, frame by frame, checking every frame header.
+
+    The frame headers of a batch are read first (a few Python comparisons each), then its
+    packages at once (`_batch_packages`); a bad frame header is raised after the packages of the
+    frames before it, so errors come in file order as in a plain walk.
+    """
     base = np.frombuffer(buf, np.uint8, size)
     frame_at = header.data_offset
-    parts: list[np.ndarray] = []
     batch_bytes = _BATCH_POINTS * 14
-    start_bytes = frame_at
+    unpack = struct.Struct("<QQ").unpack_from
     while frame_at < size:
-        if frame_at + 24 > size:
-            raise bad(path, f"byte {frame_at}", f"truncated frame header: file ends at byte {size}")
-        current, nxt, _index = struct.unpack_from("<QQQ", buf, frame_at)
-        if current != frame_at:
-            raise bad(path, f"byte {frame_at}", f"frame header says current_offset {current}, expected {frame_at}")
-        if nxt > size:
-            raise bad(path, f"byte {frame_at + 8}", f"next_offset {nxt} points past the end of the file ({size} bytes)")
-        if nxt < frame_at + 24:
-            raise bad(path, f"byte {frame_at + 8}", f"next_offset {nxt} is before the end of this frame header")
-        parts.extend(_frame_packages(path, buf, base, frame_at + 24, nxt, header.major))
-        frame_at = nxt
-        if frame_at - start_bytes >= batch_bytes:
-            yield np.concatenate(parts)
-            parts, start_bytes = [], frame_at
-    if parts:
-        yield np.concatenate(parts)
+        starts, ends, error = [], [], None
+        batch_end = frame_at + batch_bytes
+        while frame_at < size and frame_at < batch_end:
+            if frame_at + 24 > size:
+                error = bad(path, f"byte {frame_at}", f"truncated frame header: file ends at byte {size}")
+                break
+            current, nxt = unpack(buf, frame_at)
+            if current != frame_at:
+                error = bad(path, f"byte {frame_at}",
+                            f"frame header says current_offset {current}, expected {frame_at}")
+                break
+            if nxt > size:
+                error = bad(path, f"byte {frame_at + 8}",
+                            f"next_offset {nxt} points past the end of the file ({size} bytes)")
+                break
+            if nxt < frame_at + 24:
+                error = bad(path, f"byte {frame_at + 8}", f"next_offset {nxt} is before the end of this frame header")
+                break
+            starts.append(frame_at + 24)
+            ends.append(nxt)
+            frame_at = nxt
+        offs = _batch_packages(path, buf, base, starts, ends, header.major)
+        if error is not None:
+            raise error
+        if offs.size:
+            yield offs

@@ -45,19 +45,18 @@ def _parse_header(path, raw: bytes):
     head: dict[str, list[str]] = {}
     time_s = None
     for line in text.splitlines():
-        line = line.strip()
-        if not line:
+        words = line.split()
+        if not words:
             continue
-        if line.startswith("#"):
-            m = _META.match(line)
+        if words[0][0] == "#":
+            m = _META.match(line.strip())
             if m:
                 try:
                     time_s = float(m.group(1))
                 except ValueError:
-                    raise bad(path, "header", f"bad liswarm time_s comment {line!r}") from None
+                    raise bad(path, "header", f"bad liswarm time_s comment {line.strip()!r}") from None
             continue
-        key, *vals = line.split()
-        head[key.upper()] = vals
+        head[words[0].upper()] = words[1:]
     return head, line_end + 1, time_s
 
 
@@ -124,18 +123,18 @@ def _read_body(path, raw: bytes, start: int, head, dtype: np.dtype, names, count
     if kind == "binary_compressed":
         if len(body) < 8:
             raise bad(path, f"byte {start}", "binary_compressed size header truncated")
-        csize, usize = np.frombuffer(body, "<u4", 2)
+        csize, usize = (int(v) for v in np.frombuffer(body, "<u4", 2))  # Python ints: no u32 wrap-around
         need = points * dtype.itemsize
         if usize != need:
             raise bad(path, f"byte {start + 4}", f"uncompressed size {usize} != {points} points x "
                                                   f"{dtype.itemsize} bytes")
-        if usize > 264 * int(csize) // 2 + 64:  # LZF expands at most ~132x: refuse to allocate for a lie
+        if usize > 264 * csize // 2 + 64:  # LZF expands at most ~132x: refuse to allocate for a lie
             raise bad(path, f"byte {start}", f"uncompressed size {usize} is impossible for {csize} compressed bytes")
         if 8 + csize > len(body):
             raise bad(path, f"byte {start}", f"compressed size {csize} points past the end "
                                               f"({len(body) - 8} bytes follow)")
         try:
-            flat = lzf_decompress(body[8 : 8 + csize], int(usize))
+            flat = lzf_decompress(body[8 : 8 + csize], usize)
         except ValueError as err:
             raise bad(path, f"byte {start + 8}", f"corrupt LZF data: {err}") from None
         # compressed PCD stores field after field (column-major)
@@ -204,7 +203,7 @@ def load_pcd(path) -> Cloud:
     Raises:
         InputError: wrong header, a missing x/y/z field, or data shorter than the header says.
     """
-    path = Path(path)
+    path = path if isinstance(path, Path) else Path(path)
     raw, start_hint = _read_aligned(path)
     first = raw[start_hint : start_hint + 4096].tobytes()  # the header, nearly always
     data = first.find(b"\nDATA")
@@ -227,14 +226,16 @@ def load_pcd(path) -> Cloud:
     for i, a in enumerate("xyz"):
         xyz[:, i] = rec[lower[a]]
     refl = next((rec[lower[n]].astype(np.float32) for n in _INTENSITY if n in lower and rec[lower[n]].ndim == 1), None)
-    offset = None
+    offset, finite = None, False
     tname = next((lower[n] for n in _TIME if n in lower and rec[lower[n]].ndim == 1), None)
     if tname is not None:
         # contiguous first: min/max and the checks that follow run ~2x faster on packed values
-        offset, start_s = split_time_field(np.ascontiguousarray(rec[tname]))
+        t = np.ascontiguousarray(rec[tname])
+        offset, start_s = split_time_field(t)
+        finite = offset is t  # handed back as it is only once its min and max were found finite
         if start_s is not None and time_s is None:
             time_s = start_s
-    return Cloud(points=xyz, reflectivity=refl, offset_s=offset, time_s=time_s)
+    return Cloud(points=xyz, reflectivity=refl, offset_s=offset, time_s=time_s, finite_offsets=finite)
 
 
 def write_pcd(path, frame: Frame, *, binary: bool = True) -> Path:

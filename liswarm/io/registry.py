@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import os
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -83,12 +84,19 @@ def _folder_files(folder: Path) -> list[Path]:
 
     Taking one suffix keeps side files (a ground-truth .csv beside .pcd frames) out of the sequence.
     """
-    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in _FRAME_FILE_LOADERS]
+    # names and suffixes as strings: a Path per file and its suffix cost more than reading a small frame
+    files = [(name, suffix) for name, suffix in _file_names(folder) if suffix in _FRAME_FILE_LOADERS]
     if not files:
         raise InputError(f"{folder}: no frame files ({' '.join(sorted(_FRAME_FILE_LOADERS))}) in this folder")
-    counts = Counter(p.suffix.lower() for p in files)
+    counts = Counter(suffix for _, suffix in files)
     suffix = max(_FRAME_FILE_LOADERS, key=lambda s: counts.get(s, 0))  # ties: the order of the table
-    return sorted(p for p in files if p.suffix.lower() == suffix)
+    return [folder / name for name in sorted(name for name, s in files if s == suffix)]
+
+
+def _file_names(folder: Path) -> list[tuple[str, str]]:
+    """(name, lower-case suffix) of each file in a folder (symlinks followed, as `Path.is_file`)."""
+    with os.scandir(folder) as entries:
+        return [(e.name, os.path.splitext(e.name)[1].lower()) for e in entries if e.is_file()]
 
 
 def _read_folder(folder: Path, *, frame_period_s: float, reader: str | None) -> Iterator[Frame]:
@@ -98,12 +106,17 @@ def _read_folder(folder: Path, *, frame_period_s: float, reader: str | None) -> 
         forced = next((t for s, t in _FRAME_FILE_LOADERS.items() if s in _READERS[reader].suffixes), None)
         if forced is None:
             raise InputError(f"{folder}: reader {reader!r} reads whole recordings, not a folder of frames")
-        files = sorted(p for p in folder.iterdir() if p.is_file())
+        files = [folder / name for name in sorted(name for name, _ in _file_names(folder))]
     else:
         files = _folder_files(folder)
+    loaders = {}  # target -> function, imported once per folder
     for index, file in enumerate(files):
-        module, func = (forced or _FRAME_FILE_LOADERS[file.suffix.lower()]).split(":")
-        cloud = getattr(importlib.import_module(module), func)(file)
+        target = forced or _FRAME_FILE_LOADERS[os.path.splitext(file.name)[1].lower()]
+        load = loaders.get(target)
+        if load is None:
+            module, func = target.split(":")
+            load = loaders[target] = getattr(importlib.import_module(module), func)
+        cloud = load(file)
         yield cloud_to_frame(cloud, index=index, default_time_s=index * frame_period_s, source=str(file))
 
 
