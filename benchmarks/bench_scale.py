@@ -141,14 +141,19 @@ def measure_pipeline(frames, *, device: str, config: Config, warmup: int):
     from liswarm.runtime import StreamedRunner
 
     pipeline = SwarmPipeline(config, device=device)
-    plain, latency, stages = [], [], {s: [] for s in STAGES}
+    plain, latency, stages, objects = [], [], {s: [] for s in STAGES}, []
     for i, frame in enumerate(frames):
         t0 = time.perf_counter()
         result = pipeline.step(frame)
         ms = (time.perf_counter() - t0) * 1e3
         plain.append(result)
+        # the frame's `Track` objects, which the pipeline builds only when a consumer asks
+        t1 = time.perf_counter()
+        len(result.tracks)
+        objects_ms = (time.perf_counter() - t1) * 1e3
         if i >= warmup:
             latency.append(ms)
+            objects.append(objects_ms)
             for name in STAGES:
                 stages[name].append(result.timings_ms.get(name, 0.0))
 
@@ -171,6 +176,7 @@ def measure_pipeline(frames, *, device: str, config: Config, warmup: int):
                        "min": float(np.min(latency))},
         "fps": fps,
         "stages_ms": {name: float(np.median(v)) for name, v in stages.items()},
+        "track_objects_ms": float(np.median(objects)),  # not in the latency: built on demand
         "streamed_equals_plain": bool(equal),  # bit-identical
         "streamed_matches_plain": bool(close),  # ids, labels, counts equal; floats within 0.1 mm / 1e-4
         "runtime_mode": runner.stats.mode,

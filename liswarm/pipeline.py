@@ -1,13 +1,14 @@
 """`SwarmPipeline`: one frame through every stage, top to bottom (the paper's Figure 3).
 
-    source ─ Frame ─► preprocess ─► downsample ─► cluster ─► reduce        (Warp kernels, on device)
-                  ─► accumulate ─► classify ─► track ─► faults             (host: torch, numpy, scipy)
+    source ─ Frame ─► preprocess ─► downsample ─► cluster ─► reduce ─► accumulate  (Warp kernels, on device)
+                  ─► classify ─► track ─► faults              (torch on the device; host: numpy, scipy)
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -21,16 +22,27 @@ STAGES = ("preprocess", "downsample", "cluster", "reduce", "accumulate", "classi
 
 @dataclass
 class FrameResult:
-    """What one frame produced: detections (one row per cluster), live tracks and new fault events."""
+    """What one frame produced: detections (one row per cluster), live tracks and new fault events.
+
+    The tracks come as the tracker's arrays (``track_arrays``, `Tracker.step`); ``tracks``, the
+    same as `Track` objects, is built on first use (thousands of objects cost more than tracking).
+    """
 
     index: int
     time_s: float
     detections: object  # liswarm.tracking.Detections
-    tracks: list
+    track_arrays: dict
     faults: list
     timings_ms: dict = field(default_factory=dict)
     points_in: int = 0
     points_clustered: int = 0
+
+    @cached_property
+    def tracks(self):
+        """The live tracks as a `liswarm.tracking.TrackList`."""
+        from liswarm.tracking import TrackList
+
+        return TrackList.from_arrays(self.track_arrays)
 
 
 class SwarmPipeline:
@@ -74,7 +86,8 @@ class SwarmPipeline:
         timings = dict(detection.timings_ms)
         clusters = detection.clusters
 
-        # 5. accumulate each cluster's points over 1/3/5/10 frames, chosen by its range
+        # 5. accumulate each cluster's points over 1/3/5/10 frames, chosen by its range (on the
+        #    device, from the detector's clustered points; only per-cluster rows come back)
         t0 = time.perf_counter()
         samples = self.accumulator.update(detection, frame.time_s)
         timings["accumulate"] = (time.perf_counter() - t0) * 1e3
@@ -105,21 +118,22 @@ class SwarmPipeline:
             score=np.asarray(scores, np.float64)[keep],
             cluster=np.arange(clusters.cluster_count)[keep],
         )
-        tracks = self.tracker.update(detections, frame.time_s, frame=frame.index)
+        track_arrays = self.tracker.step(detections, frame.time_s, frame=frame.index)
         timings["track"] = (time.perf_counter() - t0) * 1e3
 
         # 8. fault events: fall, drift, freeze, vanish, split
         t0 = time.perf_counter()
-        events = self.fault_detector.update(tracks, frame.time_s)
+        events = self.fault_detector.update(track_arrays, frame.time_s)
         timings["faults"] = (time.perf_counter() - t0) * 1e3
 
         return FrameResult(
             index=frame.index,
             time_s=frame.time_s,
             detections=detections,
-            tracks=tracks,
+            track_arrays=track_arrays,
             faults=events,
             timings_ms=timings,
             points_in=frame.point_count,
-            points_clustered=int(np.count_nonzero(np.asarray(detection.labels) >= 0)),
+            # every point with a label >= 0 is in one cluster's count: no per-point host read
+            points_clustered=int(np.asarray(clusters.count, np.int64).sum()),
         )

@@ -230,16 +230,188 @@ def test_vectorised_path_matches_reference_on_a_multi_frame_scene(device, mc):
 
 
 def test_association_kernel_matches_kdtree(device):
-    # enough clusters for the hash-grid kernel (not the host all-pairs path for stragglers):
-    # the nearest predicted cluster within the gate, as scipy's k-d tree finds it
+    # thousands of clusters: the nearest predicted cluster of the last frame within the gate,
+    # as scipy's k-d tree finds it (first frame: no velocity, so predicted = centroid)
     from scipy.spatial import cKDTree
 
     rng = np.random.default_rng(4)
     acc = Accumulator(AccumulateConfig(gate_m=1.5), device=device)
     cand = np.c_[rng.uniform(0, 300, 3000), rng.uniform(-80, 80, 3000), rng.uniform(0, 60, 3000)]
     queries = np.r_[cand[:2000] + rng.normal(0, 0.8, (2000, 3)), rng.uniform(-50, 350, (500, 3))]
-    got = acc._nearest(cand, queries)
-    dist, want = cKDTree(cand).query(queries, distance_upper_bound=1.5)
+    for t, centres in ((0.0, cand), (0.1, queries)):
+        # one point per cluster: the centroid is the point (float32)
+        acc.update((centres.astype(np.float32), np.zeros(len(centres), np.float32), np.arange(len(centres))), t)
+    got, age = acc._last_predecessors()
+    c32, q32 = cand.astype(np.float32).astype(np.float64), queries.astype(np.float32).astype(np.float64)
+    dist, want = cKDTree(c32).query(q32, distance_upper_bound=1.5)
     want[~np.isfinite(dist)] = -1
     assert (got >= 0).sum() > 1000 and (got < 0).sum() > 300  # both outcomes occur
     np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(age, np.where(want >= 0, 1, 0))
+
+
+# ---- the host implementation the kernels replaced (NumPy, whole-table), kept as the reference
+
+
+class _HostAccumulator:
+    """The accumulator as it ran on the host before its kernels: same rules, same float sums."""
+
+    NO_STEP = np.int64(1) << 40
+
+    def __init__(self, cfg, depth):
+        self.cfg, self.depth, self.history = cfg, depth, []
+
+    def update(self, pts, refl, offs, labels, t, frames=None):
+        if self.history and t <= self.history[-1]["t"]:
+            self.history = []
+        k = int(labels.max()) + 1 if len(labels) else 0
+        member = labels >= 0
+        sel = np.flatnonzero(member)[np.argsort(labels[member], kind="stable")]
+        lab = labels[sel]
+        pts4 = np.c_[pts[sel], refl[sel]].astype(np.float32)
+        count = np.bincount(lab, minlength=k).astype(np.int32)
+        sums = np.stack([np.bincount(lab, weights=pts4[:, d].astype(np.float64), minlength=k) for d in range(3)], 1)
+        cur = {"t": t, "pts": pts4, "offs": offs[sel].astype(np.float32), "count": count,
+               "start": (np.cumsum(count) - count).astype(np.int32), "sums": sums.reshape(k, 3),
+               "osum": np.bincount(lab, weights=offs[sel].astype(np.float64), minlength=k),
+               "cen": sums.reshape(k, 3) / np.maximum(count, 1)[:, None], "child": np.zeros(k, bool)}
+        parent, page = self._associate(cur["cen"], t)
+        self.history = (self.history + [cur])[-self.depth :]
+        hist = self.history
+        # chains: step j + 1 is step j of the parent's chain
+        ages, idx = np.full((k, self.depth), self.NO_STEP), np.zeros((k, self.depth), np.int64)
+        ages[:, 0], idx[:, 0] = 0, np.arange(k)
+        for c in np.flatnonzero((parent >= 0) & (page < len(hist))):
+            f = hist[-1 - page[c]]
+            ages[c, 1:], idx[c, 1:] = f["age"][parent[c], :-1] + page[c], f["idx"][parent[c], :-1]
+        cur["age"], cur["idx"] = ages, idx
+        cur["vel"] = self._velocity(cur, hist)
+        return self._gather(cur, hist, frames)
+
+    def _associate(self, cen, t):
+        k = len(cen)
+        parent, page = np.full(k, -1), np.zeros(k, np.int64)
+        for age, past in enumerate(reversed(self.history), start=1):
+            open_ = np.flatnonzero(~past["child"]) if age > 1 else np.arange(len(past["count"]))
+            todo = np.flatnonzero(parent < 0)
+            if len(todo) == 0 or len(open_) == 0:
+                continue
+            pred = past["cen"][open_] + past["vel"][open_] * (t - past["t"])
+            d = pred[None, :, :] - cen[todo][:, None, :]
+            d2 = (d * d).sum(axis=2)
+            j = np.argmin(d2, axis=1)
+            hit = d2[np.arange(len(todo)), j] < self.cfg.gate_m**2
+            parent[todo[hit]], page[todo[hit]] = open_[j[hit]], age
+            past["child"][open_[j[hit]]] = True
+        return parent, page
+
+    def _steps(self, cur, hist, limit):
+        """Valid chain steps [K, L] below ``limit`` frames, with each step's frame and row."""
+        depth = len(hist)
+        ages, idx = cur["age"][:, :depth], cur["idx"][:, :depth]
+        valid = ages < np.minimum(limit, depth)[:, None]
+        return ages, idx, valid
+
+    def _velocity(self, cur, hist):
+        k, depth = len(cur["count"]), len(hist)
+        vel = np.zeros((k, 3))
+        if k == 0 or depth < 2:
+            return vel
+        ages, idx, valid = self._steps(cur, hist, np.full(k, depth))
+        times = np.array([f["t"] - cur["t"] for f in hist[::-1]])
+        a = np.where(valid, ages, 0)
+        t, w = np.where(valid, times[a], 0.0), valid.astype(np.float64)
+        p = [np.where(valid[:, s, None], np.array([hist[-1 - ai]["cen"][ii] if v else np.zeros(3) for ai, ii, v in
+                                                    zip(a[:, s], idx[:, s], valid[:, s])]).reshape(k, 3), 0.0)
+             for s in range(depth)]
+        sw = w.sum(axis=1)
+        tm = (w * t).sum(axis=1) / sw
+        pm = w[:, 0, None] * p[0]
+        for s in range(1, depth):
+            pm += w[:, s, None] * p[s]
+        pm /= sw[:, None]
+        dt = (t - tm[:, None]) * w
+        den = (dt * (t - tm[:, None])).sum(axis=1)
+        num = dt[:, 0, None] * (p[0] - pm)
+        for s in range(1, depth):
+            num += dt[:, s, None] * (p[s] - pm)
+        moving = den > 1e-12
+        vel[moving] = num[moving] / den[moving, None]
+        return vel
+
+    def _gather(self, cur, hist, frames):
+        cfg, n, k = self.cfg, self.cfg.sample_points, len(cur["count"])
+        rng = np.linalg.norm(cur["cen"], axis=1)
+        want = np.asarray(cfg.frames)[np.searchsorted(np.asarray(cfg.range_edges_m, np.float64), rng, side="right")]
+        if frames is not None:
+            want = np.full(k, frames)
+        ages, idx, valid = self._steps(cur, hist, want)
+        v = cur["vel"]
+        out = {"points": np.zeros((k, n, 4), np.float32), "frames": valid.sum(axis=1), "velocity": v.astype(np.float32)}
+        sums, total = np.zeros((k, 3)), np.zeros(k, np.int64)
+        seg = {c: [] for c in range(k)}
+        for s in range(valid.shape[1]):  # step by step in age order: the sums' order
+            for c in np.flatnonzero(valid[:, s]):
+                f, j = hist[-1 - ages[c, s]], idx[c, s]
+                shift = v[c] * (cur["t"] - f["t"]) if cfg.motion_compensation else np.zeros(3)
+                moved = shift * f["count"][j]
+                if cfg.motion_compensation:
+                    moved -= v[c] * f["osum"][j]
+                sums[c] += f["sums"][j] + moved
+                total[c] += f["count"][j]
+                lo = f["start"][j]
+                seg[c].append((f["pts"][lo : lo + f["count"][j]], f["offs"][lo : lo + f["count"][j]], shift))
+        centre = sums / np.maximum(total, 1)[:, None]
+        for c in range(k):  # the kernel's float32 arithmetic, slot by slot
+            p = np.concatenate([s[0] for s in seg[c]])
+            o = np.concatenate([s[1] for s in seg[c]])
+            sh = np.concatenate([np.repeat(s[2][None].astype(np.float32), len(s[0]), 0) for s in seg[c]])
+            if len(p) == 0:
+                continue
+            j = np.arange(n)
+            pick = (j * len(p)) // n if len(p) > n else j % len(p)
+            vc = v[c].astype(np.float32) if cfg.motion_compensation else np.zeros(3, np.float32)
+            q = p[pick, :3] + sh[pick] - vc * o[pick, None] - centre[c].astype(np.float32)
+            out["points"][c, :, :3], out["points"][c, :, 3] = q, p[pick, 3]
+        out.update(total=total, centroid=centre.astype(np.float32),
+                   range_m=np.linalg.norm(centre, axis=1).astype(np.float32))
+        return out
+
+
+@pytest.mark.parametrize("mc", [True, False])
+def test_kernels_equal_the_host_implementation(device, mc):
+    # moving clusters at all ranges, clusters missing for some frames (older predecessors),
+    # noise, a forced frame count and time going backwards once (reset); bit-identical on the
+    # CPU backend, to float rounding on a GPU (fused multiply-adds)
+    rng = np.random.default_rng(12)
+    cfg = AccumulateConfig(motion_compensation=mc, sample_points=16)
+    acc = Accumulator(cfg, device=device, capacity=64, cluster_capacity=8)  # grows on the way
+    ref = _HostAccumulator(cfg, acc.depth)
+    m = 60
+    centre = np.c_[rng.uniform(20, 240, m), rng.uniform(-60, 60, m), rng.uniform(5, 60, m)]
+    vel = rng.normal(0, 4, (m, 3))
+    size = rng.integers(1, 14, m)
+    times = [0.1 * f for f in range(18)] + [0.05 + 0.1 * f for f in range(5)]
+    exact = device == "cpu"
+    for f, t in enumerate(times):
+        seen = np.flatnonzero(rng.uniform(size=m) > 0.25)
+        lab_of = np.full(m, -1)
+        lab_of[seen] = rng.permutation(len(seen))
+        obj = np.repeat(seen, size[seen])
+        pts = np.r_[centre[obj] + vel[obj] * t + rng.normal(0, 0.1, (len(obj), 3)), rng.uniform(0, 5, (3, 3))]
+        labels = np.r_[lab_of[obj], [-1, -1, -1]]
+        perm = rng.permutation(len(labels))
+        pts, labels = pts[perm].astype(np.float32), labels[perm]
+        refl = rng.uniform(0, 100, len(labels)).astype(np.float32)
+        offs = rng.uniform(0, 0.1, len(labels)).astype(np.float32)
+        frames = 7 if f == 12 else None
+        got = acc.update((None, pts, refl, offs, labels), t, frames=frames)
+        want = ref.update(pts, refl, offs, labels, t, frames)
+        assert got.frames.tolist() == want["frames"].tolist(), f
+        assert got.point_total.tolist() == want["total"].tolist(), f
+        same = np.testing.assert_array_equal if exact else (lambda a, b: np.testing.assert_allclose(a, b, atol=1e-5))
+        same(got.centroid, want["centroid"])
+        same(got.range_m, want["range_m"])
+        same(got.velocity, want["velocity"])
+        same(got.numpy_points(), want["points"])
+    assert max(want["frames"]) > 3  # the scene really accumulated

@@ -5,12 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from liswarm.config import TrackConfig
 from liswarm.errors import InputError
 from liswarm.eval.mot import score_tracks
 from liswarm.tracking import Detections, Tracker
-from liswarm.tracking.assign import assign_components
+from liswarm.tracking.assign import assign_components, assign_dense
+from liswarm.tracking.tracker import _pairs_within
 from liswarm.tracking.models import get_cost, get_motion_model
 from liswarm.tracking.synthetic import make_show
 
@@ -98,6 +101,50 @@ def test_component_assignment_equals_global_linear_sum_assignment(rng):
         assert np.all(dense[got_r, got_c] < thr)
         assert len(set(got_r)) == len(got_r) and len(set(got_c)) == len(got_c)
         np.testing.assert_allclose((dense[got_r, got_c] - thr).sum(), weight[ref_r, ref_c].sum())
+
+
+def test_bulk_solved_components_equal_one_solver_call_each(rng):
+    # many small components (chains of tracks and detections), solved in bulk by scoring every
+    # matching, must pick what a solver call per component picks; integer costs tie often, and
+    # ties must go to the solver (stars and 2 x 2 components keep their own rules)
+    for trial in range(40):
+        n = int(rng.integers(20, 120))
+        rows = np.repeat(np.arange(n), rng.integers(1, 3, n))
+        cols = np.clip(rows + rng.integers(-1, 2, len(rows)), 0, n - 1)
+        rows, cols = np.unique(np.c_[rows, cols], axis=0).T
+        cost = rng.integers(0, 3, len(rows)).astype(float) if trial % 2 else rng.normal(0, 2, len(rows))
+        for thr in (None, 1.5):
+            got_r, got_c = assign_components(rows, cols, cost, n, n, threshold=thr)
+            keep = np.ones(len(rows), bool) if thr is None else cost < thr
+            r, c, k = rows[keep], cols[keep], cost[keep]
+            _, label = connected_components(
+                coo_matrix((np.ones(len(r)), (r, c + n)), shape=(2 * n, 2 * n)), directed=False)
+            want = []
+            for g in np.unique(label[r]):
+                e = label[r] == g
+                nr, nc = len(np.unique(r[e])), len(np.unique(c[e]))
+                simple = min(nr, nc) == 1 or (nr, nc) == (2, 2)  # stars and 2 x 2: rules of their own
+                want.append(assign_components(r[e], c[e], k[e], n, n, threshold=thr) if simple else
+                            assign_dense(r[e], c[e], k[e], threshold=thr))
+            want_r = np.concatenate([w[0] for w in want]) if want else np.zeros(0, np.int64)
+            want_c = np.concatenate([w[1] for w in want]) if want else np.zeros(0, np.int64)
+            order = np.argsort(want_r)
+            np.testing.assert_array_equal(got_r, want_r[order])
+            np.testing.assert_array_equal(got_c, want_c[order])
+
+
+def test_gate_pairs_equal_brute_force(rng):
+    # per-track search radii (the gate plus the track's own speed times the spread of the
+    # detection times): every detection within it, none outside, sorted by (track, detection)
+    points = rng.uniform(0, 20, (400, 3))
+    centres = np.r_[points[:300] + rng.normal(0, 0.5, (300, 3)), rng.uniform(0, 20, (100, 3))]
+    radius = 1.0 + rng.exponential(0.3, len(centres))
+    rows, cols = _pairs_within(points, centres, radius)
+    d = np.linalg.norm(centres[:, None] - points[None], axis=2)
+    want_r, want_c = np.nonzero(d < radius[:, None])
+    np.testing.assert_array_equal(rows, want_r)
+    np.testing.assert_array_equal(cols, want_c)
+    assert np.bincount(rows).max() > 3  # some tracks have more detections than the first lookup
 
 
 def test_crossing_targets_keep_their_ids(rng):

@@ -9,9 +9,10 @@ Three threads, each one step of the frame loop ahead of the next::
 Results come out in frame order and equal `SwarmPipeline.step` on each frame: the same detector,
 accumulator, classifier and tracker objects run every frame in order (the device thread starts
 frame k+2 only after the caller has finished frame k). What overlaps is detection of frame k+1
-with the host stages of frame k, so the device thread makes a `DetectionResult`'s per-point host
-copies before it moves on, and host stages must read those, not the detector's device buffers
-(the pipeline's do).
+with the stages after detection of frame k, so the device thread snapshots a `DetectionResult`'s
+per-point arrays (device copies of the detector's buffers, which the next frame overwrites) before
+it moves on; the accumulator reads those on the device, and host copies are made only on demand.
+A detection without device arrays gets its per-point host copies made instead.
 """
 
 from __future__ import annotations
@@ -66,16 +67,43 @@ class _Handoff:
 
 
 # per-point host copies a DetectionResult makes lazily from the detector's device buffers; made
-# here, on the device thread, before the next frame's detection overwrites those buffers
+# here, on the device thread, before the next frame's detection overwrites those buffers, when
+# the detection has no device arrays to snapshot
 HOST_COPIES = ("points", "reflectivity", "offset_s", "labels")
+DEVICE_ARRAYS = ("device_points", "device_reflectivity", "device_offset_s", "device_labels")
+
+
+def _snapshot(detection) -> bool:
+    """Replaces the detection's per-point device arrays (views of the detector's buffers) by
+    device copies, finished before this returns; False if it has no such arrays.
+
+    The copies run on the device's current stream after the frame's work (its results were
+    read already); waiting for them here, on the device thread, orders them before the next
+    frame's launches on any stream.
+    """
+    from liswarm.device import init_warp
+
+    wp = init_warp()
+    arrays = [getattr(detection, name, None) for name in DEVICE_ARRAYS]
+    if not all(isinstance(a, wp.array) for a in arrays):
+        return False
+    for name, array in zip(DEVICE_ARRAYS, arrays):
+        setattr(detection, name, wp.clone(array))
+    device = arrays[0].device
+    if device.is_cuda:
+        wp.synchronize_stream(wp.get_stream(device))
+    return True
 
 
 def _materialize(detection, *, own: bool) -> list:
-    """Forces the detection's host copies; returns them (numpy arrays).
+    """Snapshots the detection's device arrays (`_snapshot`, returns []) or, without them, forces
+    its host copies; returns those (numpy arrays).
 
     With ``own`` (the CPU device, where ``wp.array.numpy()`` is a view of the Warp buffer, not a
     copy) arrays that do not own their memory are replaced by copies of their own.
     """
+    if _snapshot(detection):
+        return []
     made = []
     for name in HOST_COPIES:
         value = getattr(detection, name, None)

@@ -5,20 +5,22 @@ predecessors in the last 1, 3, 5 or 10 frames, the count chosen by the cluster's
 (`AccumulateConfig.range_edges_m` / `frames`). A cluster continues the previous frame's cluster
 nearest to its velocity-predicted position within ``gate_m``; the chain of predecessors gives a
 least-squares velocity, and with ``motion_compensation`` older points are shifted by
-velocity × age so a fast drone does not smear into a streak. The points of the last frames stay
-in a device ring; one kernel (kernels/gather.py) gathers every cluster's segments into the
-padded [C, n, 4] tensor the classifier reads without a copy.
+velocity × age so a fast drone does not smear into a streak.
 
-Cost per frame is linear in clusters, with no per-cluster Python: the association is a hash-grid
-kernel (exact float64 nearest within the gate), each frame stores its clusters' predecessor
-chains (built from the parents' chains), and velocities, segments and sums are whole-table NumPy
-over [clusters, steps]. Sums keep the order of the frame-by-frame version, so results are the same
-to the bit.
+Everything per point and per cluster runs in Warp kernels (kernels/accumulate.py) on the
+detector's device, reading its clustered points where they already are: the points of the last
+frames stay in a device ring, grouped by cluster; per-cluster rows (sums, centroids, velocities,
+predecessor chains) stay in device tables with one slot per frame. The host keeps only each
+frame's time, cluster count and slot, makes under twenty launches per frame whatever the
+swarm's size, and reads back two things: the number of open predecessors (to size the hash grid)
+and the per-cluster sample rows. One kernel (kernels/gather.py) gathers every cluster's
+segments into the padded [C, n, 4] tensor the classifier reads without a copy. Sums keep the
+order of the frame-by-frame host version this replaced, so results are the same to the bit on
+the CPU backend (to float rounding on a GPU, which may fuse multiply-adds).
 """
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,80 +32,17 @@ from liswarm.recognition.samples import ClusterSamples
 __all__ = ["Accumulator"]
 
 VELOCITY_FRAMES = 10  # history kept for the velocity estimate [frames]
+_ROW_WIDTH = 9  # sample rows read back: total, frames, centre xyz, range, velocity xyz
 
 
 @dataclass
-class _FrameClusters:
-    """One past frame: its cluster points (sorted by cluster) and per-cluster rows."""
+class _Frame:
+    """What the host keeps of one past frame (its rows and points live on the device)."""
 
     time_s: float
-    points: np.ndarray  # float32 [M, 4], sorted by cluster
-    offsets: np.ndarray  # float32 [M], point time after time_s [s]
-    offset_sums: np.ndarray  # float64 [K], sum of the cluster's point offsets [s]
-    start: np.ndarray  # int32 [K], first point of each cluster in `points`
-    count: np.ndarray  # int32 [K]
-    sums: np.ndarray  # float64 [K, 3], sum of the cluster's xyz
-    centroid: np.ndarray  # float64 [K, 3]
-    parent: np.ndarray  # int64 [K], predecessor's index in the frame `parent_age` back (-1 none)
-    parent_age: np.ndarray  # int64 [K], frames back to the predecessor (0 none)
-    velocity: np.ndarray = None  # float64 [K, 3]
-    has_child: np.ndarray = None  # bool [K], a later cluster continues this one
-    slot: int = 0  # ring slot holding `points`
-    chain_age: np.ndarray = None  # int64 [K, depth], frames back to step j of the chain (_NO_STEP past its end)
-    chain_idx: np.ndarray = None  # int64 [K, depth], cluster index of step j in that frame
-
-    def __post_init__(self):
-        k = len(self.count)
-        self.velocity = np.zeros((k, 3)) if self.velocity is None else self.velocity
-        self.has_child = np.zeros(k, bool) if self.has_child is None else self.has_child
-
-
-_NO_STEP = np.int64(1) << 40  # chain age past a chain's end: never < any max_age
-
-
-def _chain(history: list, parent: np.ndarray, parent_age: np.ndarray, depth: int):
-    """Predecessor chain of the newest frame's clusters: ages and indices [K, depth].
-
-    Step 0 is the cluster itself; step j + 1 is step j of the parent's (stored) chain, its age
-    raised by ``parent_age``. Computed once per frame from the parents' chains, so no frame is
-    walked again; ages along a chain rise strictly, so ``age < limit`` selects a prefix.
-    """
-    k = len(parent)
-    ages = np.full((k, depth), _NO_STEP, np.int64)
-    idx = np.zeros((k, depth), np.int64)
-    ages[:, 0] = 0
-    idx[:, 0] = np.arange(k)
-    if depth > 1:
-        # a parent found in the frame that just left the history ends the chain there
-        linked = (parent >= 0) & (parent_age < len(history))
-        for a in np.unique(parent_age[linked]):
-            sel = np.flatnonzero(linked & (parent_age == a))
-            frame = history[-1 - a]
-            ages[sel, 1:] = frame.chain_age[parent[sel], : depth - 1] + a
-            idx[sel, 1:] = frame.chain_idx[parent[sel], : depth - 1]
-    return ages, idx
-
-
-def _walk(history: list, max_age: np.ndarray):
-    """Chains of the newest frame's clusters back through ``history`` (oldest .. newest).
-
-    Returns ages, indices and validity, each [K, L] (L = len(history)): step j of cluster c is
-    cluster ``idx[c, j]`` of the frame ``ages[c, j]`` back; a chain stops at age ``max_age[c]``.
-    """
-    newest = history[-1]
-    depth = len(history)
-    ages = np.ascontiguousarray(newest.chain_age[:, :depth])
-    idx = np.ascontiguousarray(newest.chain_idx[:, :depth])
-    valid = ages < np.minimum(max_age, depth)[:, None]
-    return ages, idx, valid
-
-
-def _stacked(history: list, names: tuple):
-    """Per-cluster rows of every history frame, stacked newest first, and each age's first row."""
-    frames = history[::-1]  # age 0, 1, ...
-    base = np.zeros(len(frames) + 1, np.int64)
-    base[1:] = np.cumsum([len(f.count) for f in frames])
-    return base, [np.concatenate([getattr(f, n) for f in frames]) for n in names]
+    cluster_count: int
+    point_count: int
+    slot: int  # ring slot of its points and table slot of its rows
 
 
 def _split_input(result):
@@ -120,7 +59,7 @@ def _split_input(result):
         points, refl, labels = result.points, result.reflectivity, result.labels
         offsets = getattr(result, "offset_s", None)
     points = np.asarray(points, np.float32).reshape(-1, 3)
-    labels = np.asarray(labels).astype(np.int64, copy=False).reshape(-1)
+    labels = np.asarray(labels).astype(np.int32, copy=False).reshape(-1)
     refl = np.full(len(points), np.nan, np.float32) if refl is None else np.asarray(refl, np.float32).reshape(-1)
     offsets = np.zeros(len(points), np.float32) if offsets is None else np.asarray(offsets, np.float32).reshape(-1)
     if len(labels) != len(points) or len(refl) != len(points) or len(offsets) != len(points):
@@ -131,15 +70,19 @@ def _split_input(result):
 
 
 class Accumulator:
-    """Keeps the last frames' cluster points and builds per-cluster samples.
+    """Keeps the last frames' cluster points and rows on the device and builds per-cluster samples.
 
     Args:
         config: band edges, frames per band, motion compensation, association gate, n.
-        device: Warp device of the ring and the output ("cpu", "cuda:0", None = default).
+        device: Warp device of the ring, the tables and the output ("cpu", "cuda:0", None = default).
+        capacity: points per ring slot before it grows (x2 or to the need).
+        cluster_capacity: clusters per table slot before it grows (x2 or to the need).
     """
 
-    def __init__(self, config: AccumulateConfig | None = None, *, device=None):
+    def __init__(self, config: AccumulateConfig | None = None, *, device=None, capacity: int = 1 << 14,
+                 cluster_capacity: int = 1 << 10):
         from liswarm.device import init_warp, resolve_device
+        from liswarm.kernels import accumulate as kernels
 
         self.config = config or AccumulateConfig()
         cfg = self.config
@@ -149,15 +92,26 @@ class Accumulator:
             )
         if cfg.sample_points < 1:
             raise InputError(f"accumulate.sample_points: must be >= 1, got {cfg.sample_points}")
-        self._wp = init_warp()
-        self.device = resolve_device(device)
+        self._wp = wp = init_warp()
+        self._k = kernels
+        self.device = dev = resolve_device(device)
         # the velocity needs a chain of centroids even where only 1 frame is gathered
         self.depth = max(max(cfg.frames), VELOCITY_FRAMES)
-        self._history: deque[_FrameClusters] = deque(maxlen=self.depth)
-        self._capacity = 0  # points per ring slot
-        self._ring = None
-        self._grid, self._grid_dim = None, 0  # HashGrid of the association, built per query
+        self._slots = self.depth + 1  # the history's frames and the one coming in
+        self._history: list[_Frame] = []  # oldest .. newest
+        self._edges = wp.array(np.asarray(cfg.range_edges_m, np.float64), dtype=wp.float64, device=dev)
+        self._band_frames = wp.array(np.asarray(cfg.frames, np.int32), dtype=wp.int32, device=dev)
+        # per-frame age tables, uploaded once per frame: slots and first candidates (int), times
+        self._ages_i = wp.zeros(2 * (self.depth + 1), dtype=wp.int32, device=dev)
+        self._ages_f = wp.zeros(3 * (self.depth + 1), dtype=wp.float64, device=dev)
+        self._open_count = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._grid, self._grid_dim = None, 0
+        self._capacity = self._cluster_capacity = self._sort_capacity = 0
+        self._grow_ring(max(int(capacity), 1))
+        self._grow_tables(max(int(cluster_capacity), 1))
+        self._grow_sort(max(int(capacity), 1))
 
+    # ------------------------------------------------------------------ public
     def reset(self):
         """Forgets the history (e.g. at a gap in the recording)."""
         self._history.clear()
@@ -171,10 +125,11 @@ class Accumulator:
         """Adds one frame and returns the samples of its clusters.
 
         Args:
-            result: a DetectionResult (``points``, ``reflectivity``, ``offset_s``, ``labels``,
-                -1 = noise) or a tuple (points [M,3], reflectivity [M], labels [M]) or (clusters,
-                points, reflectivity, offset_s, labels). Labels are 0..K-1. ``offset_s`` (point
-                time after ``time_s``) lets motion compensation undo the smear within a frame.
+            result: a DetectionResult (its device arrays are read in place when they live on this
+                accumulator's device; labels -1 = noise) or a tuple (points [M,3], reflectivity
+                [M], labels [M]) or (clusters, points, reflectivity, offset_s, labels). Labels are
+                0..K-1. ``offset_s`` (point time after ``time_s``) lets motion compensation undo
+                the smear within a frame.
             time_s: frame time [s].
             frames: accumulate this many frames for every cluster instead of by range.
 
@@ -182,245 +137,242 @@ class Accumulator:
             `ClusterSamples` of the K current clusters, in label order, points a torch tensor
             on this accumulator's device.
         """
-        points, refl, offsets, labels = _split_input(result)
         if frames is not None and not 1 <= frames <= self.depth:
             raise InputError(f"Accumulator.update: frames must be in 1..{self.depth}, got {frames}")
+        points, refl, offsets, labels, k = self._device_inputs(result)
+        time_s = float(time_s)
         if self._history and time_s <= self._history[-1].time_s:
             self.reset()  # time went backwards: a new sequence
-        cur = self._add_frame(points, refl, offsets, labels, float(time_s))
-        want = self.frames_for_range(np.linalg.norm(cur.centroid, axis=1)) if frames is None else None
-        if frames is not None:
-            want = np.full(len(cur.count), frames, np.int32)
-        return self._gather(cur, want)
+        m = points.shape[0]
+        self._reserve(m, k)
+        used = {f.slot for f in self._history}
+        cur = _Frame(time_s, k, m, min(s for s in range(self._slots) if s not in used))
+        ages = self._upload_ages(cur)
+        # 1. the frame's points into its ring slot, grouped by cluster; per-cluster sums
+        self._ingest(cur, points, refl, offsets, labels)
+        # 2. each cluster's predecessor among the last frames' predicted clusters
+        self._associate(cur, ages)
+        self._history.append(cur)
+        if len(self._history) > self.depth:
+            self._history.pop(0)  # the oldest frame leaves the history (its slot is free)
+        # 3. predecessor chains and velocities, 4. segments and sums, then the gather
+        self._link(cur, ages)
+        return self._sample(cur, ages, frames)
 
-    def _add_frame(self, points, refl, offsets, labels, time_s) -> _FrameClusters:
+    # ----------------------------------------------------------------- private
+    def _device_inputs(self, result):
+        """(points vec3, reflectivity, offset_s, labels, cluster count) as Warp arrays on this device."""
+        wp, dev = self._wp, self.device
+        arrays = [getattr(result, name, None) for name in
+                  ("device_points", "device_reflectivity", "device_offset_s", "device_labels")]
+        if not isinstance(result, tuple) and all(isinstance(a, wp.array) for a in arrays) and \
+                all(str(a.device) == str(wp.get_device(dev)) for a in arrays):
+            m = arrays[0].shape[0]
+            if any(a.shape[0] != m for a in arrays[1:]):
+                raise InputError(f"Accumulator.update: device arrays of {[a.shape[0] for a in arrays]} rows")
+            clusters = getattr(result, "clusters", None)
+            k = int(clusters.cluster_count) if clusters is not None else int(arrays[3].numpy().max(initial=-1)) + 1
+            return (*arrays, k)
+        points, refl, offsets, labels = _split_input(result)
         k = int(labels.max()) + 1 if len(labels) else 0
-        member = labels >= 0
-        lab = labels[member]
-        if len(lab) and not np.all(lab[1:] >= lab[:-1]):
-            # stable, so points keep their order within a cluster; 16-bit keys sort by radix
-            order = np.argsort(lab.astype(np.uint16) if k <= 1 << 16 else lab, kind="stable")
-            sel = np.flatnonzero(member)[order]
-            lab = lab[order]
-        else:  # already grouped (e.g. reduced clusters): no sort
-            sel = np.flatnonzero(member) if len(lab) != len(labels) else slice(None)
-        pts4 = np.empty((len(lab), 4), np.float32)
-        pts4[:, :3] = points[sel]
-        pts4[:, 3] = refl[sel]
-        count = np.bincount(lab, minlength=k).astype(np.int32)
-        start = (np.cumsum(count) - count).astype(np.int32)
-        # bincount adds in input order in float64, as np.add.at did, at a fraction of the cost
-        sums = np.stack([np.bincount(lab, weights=pts4[:, d].astype(np.float64), minlength=k) for d in range(3)], axis=1)
-        sums = sums.reshape(k, 3)
-        offs = np.array(offsets[sel], np.float32)  # a copy: the caller may reuse its arrays
-        offset_sums = np.bincount(lab, weights=offs.astype(np.float64), minlength=k)
-        centroid = sums / np.maximum(count, 1)[:, None]
-        parent, parent_age = self._associate(centroid, time_s)
-        cur = _FrameClusters(time_s, pts4, offs, offset_sums, start, count, sums, centroid, parent, parent_age)
-        self._store(cur)
-        cur.chain_age, cur.chain_idx = _chain(list(self._history), parent, parent_age, self.depth)
-        cur.velocity = self._velocity()
-        return cur
+        up = lambda a, dtype: wp.array(a, dtype=dtype, device=dev)  # noqa: E731
+        return up(points, wp.vec3), up(refl, wp.float32), up(offsets, wp.float32), up(labels, wp.int32), max(k, 0)
 
-    def _associate(self, centroid, time_s):
+    def _reserve(self, point_count: int, cluster_count: int):
+        if point_count > self._capacity:
+            self._grow_ring(max(point_count, 2 * self._capacity))
+        if cluster_count > self._cluster_capacity:
+            self._grow_tables(max(cluster_count, 2 * self._cluster_capacity))
+        if point_count > self._sort_capacity:
+            self._grow_sort(max(point_count, 2 * self._sort_capacity))
+
+    def _grow_ring(self, capacity: int):
+        """Ring of ``capacity`` points per slot; the history's points move to the new strides."""
+        wp, dev, old = self._wp, self.device, self._capacity
+        ring = wp.zeros(self._slots * capacity, dtype=wp.vec4, device=dev)
+        offsets = wp.zeros(self._slots * capacity, dtype=wp.float32, device=dev)
+        for f in self._history:
+            if f.point_count:
+                wp.copy(ring, self._ring, f.slot * capacity, f.slot * old, f.point_count)
+                wp.copy(offsets, self._ring_offsets, f.slot * capacity, f.slot * old, f.point_count)
+        self._ring, self._ring_offsets, self._capacity = ring, offsets, capacity
+
+    def _grow_tables(self, capacity: int):
+        """Row tables of ``capacity`` clusters per slot (the history's rows are kept) and the
+        per-cluster scratch buffers."""
+        wp, dev, old, depth = self._wp, self.device, self._cluster_capacity, self.depth
+        slots = self._slots
+        specs = {"count": (wp.int32, 1), "start": (wp.int32, 1), "sums": (wp.vec3d, 1), "offset_sums": (wp.float64, 1),
+                 "centroid": (wp.vec3d, 1), "velocity": (wp.vec3d, 1), "has_child": (wp.int32, 1),
+                 "chain_age": (wp.int32, depth), "chain_idx": (wp.int32, depth)}
+        tables = {}
+        for name, (dtype, width) in specs.items():
+            new = wp.zeros(slots * capacity * width, dtype=dtype, device=dev)
+            for f in self._history:
+                if f.cluster_count:
+                    wp.copy(new, self._tables[name], f.slot * capacity * width, f.slot * old * width,
+                            f.cluster_count * width)
+            tables[name] = new
+        self._tables, self._cluster_capacity = tables, capacity
+        z = lambda n, dtype: wp.zeros(n, dtype=dtype, device=dev)  # noqa: E731
+        self._span_end = z(capacity, wp.int32)
+        self._parent, self._parent_age = z(capacity, wp.int32), z(capacity, wp.int32)
+        cand = depth * capacity
+        self._open, self._open_pos = z(cand, wp.int32), z(cand, wp.int32)
+        self._cand, self._cand_f32 = z(cand, wp.vec3d), z(cand, wp.vec3)
+        self._cand_age, self._cand_idx = z(cand, wp.int32), z(cand, wp.int32)
+        self._seg_start, self._seg_count = z(capacity * depth, wp.int32), z(capacity * depth, wp.int32)
+        self._seg_shift = z(capacity * depth, wp.vec3)
+        self._sample_seg, self._sample_total = z(capacity, wp.int32), z(capacity, wp.int32)
+        self._sample_centre, self._sample_velocity = z(capacity, wp.vec3), z(capacity, wp.vec3)
+        self._rows = wp.zeros((capacity, _ROW_WIDTH), dtype=wp.float64, device=dev)
+
+    def _grow_sort(self, capacity: int):
+        wp, dev = self._wp, self.device
+        # the radix sort needs room for twice the pairs
+        self._keys = wp.zeros(2 * capacity, dtype=wp.int32, device=dev)
+        self._order = wp.zeros(2 * capacity, dtype=wp.int32, device=dev)
+        self._sort_capacity = capacity
+
+    def _upload_ages(self, cur: _Frame) -> dict:
+        """Per-age tables of this frame (age 0 = the current frame, a = the frame a back), uploaded
+        in two copies; returns views on the device and the host ages."""
+        wp, n = self._wp, self.depth + 1
+        past = self._history[::-1]  # age 1, 2, ...
+        frames = [cur, *past]
+        ints = np.zeros(2 * n, np.int32)
+        ints[: len(frames)] = [f.slot for f in frames]
+        ints[n + 1 : n + 1 + len(past)] = np.cumsum([f.cluster_count for f in past])  # first candidate of age a + 1
+        floats = np.zeros(3 * n)
+        floats[: len(frames)] = [f.time_s for f in frames]
+        floats[n : n + len(frames)] = [f.time_s - cur.time_s for f in frames]  # (<= 0) for the velocity
+        floats[2 * n : 2 * n + len(frames)] = [cur.time_s - f.time_s for f in frames]  # motion compensation
+        self._ages_i.assign(ints)
+        self._ages_f.assign(floats)
+        i, f = self._ages_i, self._ages_f
+        return {"slot": i[:n], "first": i[n:], "time": f[:n], "back": f[n : 2 * n], "ahead": f[2 * n :],
+                "candidates": int(ints[n + len(past)]) if past else 0, "past": len(past)}
+
+    def _ingest(self, cur: _Frame, points, refl, offsets, labels):
+        wp, k, dev, t = self._wp, self._k, self.device, self._tables
+        m, c = cur.point_count, cur.cluster_count
+        row_base, ring_base = cur.slot * self._cluster_capacity, cur.slot * self._capacity
+        if c == 0:
+            return
+        wp.launch(k.clear_cluster_spans, dim=c, inputs=[row_base], outputs=[t["start"], self._span_end], device=dev)
+        if m:
+            wp.launch(k.compute_sort_keys, dim=m, inputs=[labels, c], outputs=[self._keys, self._order], device=dev)
+            # stable: points keep their input order within a cluster; keys 0..K (noise = K, last)
+            wp.utils.radix_sort_pairs(self._keys, self._order, m, end_bit=max(int(c).bit_length(), 1))
+            wp.launch(k.mark_cluster_spans, dim=m, inputs=[self._keys, m, c, row_base],
+                      outputs=[t["start"], self._span_end], device=dev)
+            wp.launch(k.fill_cluster_ring, dim=m, inputs=[points, refl, offsets, self._keys, self._order, c, ring_base],
+                      outputs=[self._ring, self._ring_offsets], device=dev)
+        wp.launch(k.sum_cluster_rows, dim=c,
+                  inputs=[self._ring, self._ring_offsets, ring_base, row_base, t["start"], self._span_end],
+                  outputs=[t["count"], t["sums"], t["offset_sums"], t["centroid"], t["has_child"]], device=dev)
+
+    def _associate(self, cur: _Frame, ages: dict):
         """Predecessor of each cluster: the nearest velocity-predicted cluster of the previous
         frame within the gate, else of an older frame among clusters nobody continued yet (a
         far object may return no point for a frame or two)."""
-        k = len(centroid)
-        parent = np.full(k, -1, np.int64)
-        parent_age = np.zeros(k, np.int64)
-        if k == 0:
-            return parent, parent_age
-        for age, past in enumerate(reversed(self._history), start=1):
-            open_ = np.flatnonzero(~past.has_child) if age > 1 else np.arange(len(past.count))
-            todo = np.flatnonzero(parent < 0)
-            if len(todo) == 0:
-                break
-            if len(open_) == 0:
-                continue
-            predicted = past.centroid[open_] + past.velocity[open_] * (time_s - past.time_s)
-            j = self._nearest(predicted, centroid[todo])
-            hit = j >= 0
-            parent[todo[hit]] = open_[j[hit]]
-            parent_age[todo[hit]] = age
-            past.has_child[open_[j[hit]]] = True
-        return parent, parent_age
-
-    def _nearest(self, candidates: np.ndarray, queries: np.ndarray) -> np.ndarray:
-        """Index of the nearest of ``candidates`` [P, 3] within the gate for each of ``queries``
-        [Q, 3] (float64, m), -1 where none: a hash grid proposes, float64 decides."""
-        wp = self._wp
-        from liswarm.kernels.gather import match_nearest_predicted
-
+        wp, k, dev, t = self._wp, self._k, self.device, self._tables
+        c, kc = cur.cluster_count, self._cluster_capacity
+        if c == 0:
+            return
+        total = ages["candidates"]
+        count = 0
+        if total:
+            # candidates of all past frames at once: the youngest frame with one in the gate wins
+            # in the match, as a frame-by-frame search over the unmatched clusters would choose
+            wp.launch(k.flag_open_candidates, dim=total,
+                      inputs=[ages["first"], ages["slot"], t["has_child"], ages["past"], kc], outputs=[self._open],
+                      device=dev)
+            wp.utils.array_scan(self._open[:total], self._open_pos[:total], inclusive=False)
+            wp.launch(k.count_open_candidates, dim=1, inputs=[self._open, self._open_pos, total],
+                      outputs=[self._open_count], device=dev)
+            count = int(self._open_count.numpy()[0])  # sizes the grid: the frame's one early read
+        if count == 0:
+            self._parent.fill_(-1)
+            self._parent_age.fill_(0)
+            return
+        wp.launch(k.fill_candidates, dim=total,
+                  inputs=[ages["first"], ages["slot"], ages["time"], self._open, self._open_pos, t["centroid"],
+                          t["velocity"], ages["past"], kc, wp.float64(cur.time_s)],
+                  outputs=[self._cand, self._cand_f32, self._cand_age, self._cand_idx], device=dev)
         gate = float(self.config.gate_m)
-        if len(candidates) * len(queries) <= 1 << 16:
-            # a few stragglers (older frames): all pairs on the host, the kernel's exact test
-            d = candidates[None, :, :] - queries[:, None, :]
-            d2 = (d * d).sum(axis=2)
-            j = np.argmin(d2, axis=1)  # the first of equal distances: the lower index
-            return np.where(d2[np.arange(len(queries)), j] < gate * gate, j, -1).astype(np.int64)
         # float32 cells: widen the lookup by far more than the rounding of a coordinate
         radius = gate * (1.0 + 1e-4) + 1e-3
         # about eight cells per candidate: fewer alias far cells into each lookup, more cost a
         # clear of every cell per build
-        dim = int(min(128, max(8, 2 ** np.ceil(np.log2(np.cbrt(8 * len(candidates)))))))
+        dim = int(min(128, max(8, 2 ** np.ceil(np.log2(np.cbrt(8 * count))))))
         if self._grid is None or self._grid_dim != dim:
-            self._grid, self._grid_dim = wp.HashGrid(dim, dim, dim, device=self.device), dim
-        cand32 = wp.array(candidates.astype(np.float32), dtype=wp.vec3, device=self.device)
-        self._grid.build(cand32, radius)
-        out = wp.empty(len(queries), dtype=wp.int32, device=self.device)
-        wp.launch(
-            match_nearest_predicted,
-            dim=len(queries),
-            inputs=[
-                self._grid.id,
-                wp.array(np.ascontiguousarray(candidates, np.float64), dtype=wp.vec3d, device=self.device),
-                wp.array(np.ascontiguousarray(queries, np.float64), dtype=wp.vec3d, device=self.device),
-                wp.array(queries.astype(np.float32), dtype=wp.vec3, device=self.device),
-                radius,
-                wp.float64(gate * gate),
-            ],
-            outputs=[out],
-            device=self.device,
-        )
-        return out.numpy().astype(np.int64)
+            self._grid, self._grid_dim = wp.HashGrid(dim, dim, dim, device=dev), dim
+        self._grid.build(self._cand_f32[:count], radius)
+        wp.launch(k.match_predecessors, dim=c,
+                  inputs=[self._grid.id, self._cand, self._cand_age, self._cand_idx, t["centroid"], cur.slot * kc,
+                          radius, wp.float64(gate * gate)],
+                  outputs=[self._parent, self._parent_age], device=dev)
+        wp.launch(k.mark_continued, dim=c, inputs=[self._parent, self._parent_age, ages["slot"], kc],
+                  outputs=[t["has_child"]], device=dev)
 
-    def _velocity(self) -> np.ndarray:
-        """Least-squares velocity [K, 3] of the newest clusters over their centroid chains."""
-        history = list(self._history)
-        newest = history[-1]
-        k = len(newest.count)
-        velocity = np.zeros((k, 3))
-        if k == 0 or len(history) < 2:
-            return velocity
-        ages, idx, valid = _walk(history, np.full(k, len(history)))
-        depth = ages.shape[1]
-        base, (centroid,) = _stacked(history, ("centroid",))
-        times = np.array([f.time_s - newest.time_s for f in history[::-1]])  # by age
-        # past a chain's end: age clipped and row 0, then masked to +0.0 as before
-        a = np.where(valid, ages, 0)
-        t = np.where(valid, times[a], 0.0)  # [K, L]
-        rows = np.where(valid, base[a] + idx, 0).T  # [L, K]
-        w = valid.astype(np.float64)
-        # weighted least-squares slope of position over time, per cluster. The [K, L] sums are
-        # numpy's own (pairwise) row sums; the [K, L, 3] ones, which numpy adds step by step,
-        # run as a loop over steps on contiguous [K, 3] slices: the same additions, faster
-        sw = w.sum(axis=1)
-        tm = (w * t).sum(axis=1) / sw
-        wt = w.T
-        p = [np.where(valid[:, s, None], centroid[rows[s]], 0.0) for s in range(depth)]  # L x [K, 3]
-        pm = wt[0][:, None] * p[0]
-        for s in range(1, depth):
-            pm += wt[s][:, None] * p[s]
-        pm /= sw[:, None]
-        dt = (t - tm[:, None]) * w
-        den = (dt * (t - tm[:, None])).sum(axis=1)
-        dtt = dt.T
-        num = dtt[0][:, None] * (p[0] - pm)
-        for s in range(1, depth):
-            num += dtt[s][:, None] * (p[s] - pm)
-        moving = den > 1e-12
-        velocity[moving] = num[moving] / den[moving, None]
-        return velocity
+    def _link(self, cur: _Frame, ages: dict):
+        wp, k, dev, t = self._wp, self._k, self.device, self._tables
+        c, history = cur.cluster_count, len(self._history)
+        if c == 0:
+            return
+        wp.launch(k.link_cluster_chains, dim=c,
+                  inputs=[self._parent, self._parent_age, ages["slot"], history, self.depth, self._cluster_capacity],
+                  outputs=[t["chain_age"], t["chain_idx"]], device=dev)
+        wp.launch(k.estimate_velocity, dim=c,
+                  inputs=[t["chain_age"], t["chain_idx"], t["centroid"], ages["slot"], ages["back"], history,
+                          self.depth, self._cluster_capacity],
+                  outputs=[t["velocity"]], device=dev)
 
-    def _store(self, cur: _FrameClusters):
-        wp = self._wp
-        m = len(cur.points)
-        if m > self._capacity or self._ring is None:
-            # grow geometrically and refill the ring from the host copies of the history
-            self._capacity = max(m, 2 * self._capacity, 1024)
-            self._ring = wp.zeros(self.depth * self._capacity, dtype=wp.vec4, device=self.device)
-            self._ring_offsets = wp.zeros(self.depth * self._capacity, dtype=wp.float32, device=self.device)
-            for past in self._history:
-                self._copy_in(past)
-        if len(self._history) == self.depth:
-            cur.slot = self._history[0].slot  # the oldest frame leaves the ring
-        else:
-            cur.slot = len(self._history)
-        self._history.append(cur)
-        self._copy_in(cur)
-
-    def _copy_in(self, frame: _FrameClusters):
-        wp = self._wp
-        if len(frame.points):
-            src = wp.array(frame.points, dtype=wp.vec4, device=self.device)
-            wp.copy(self._ring, src, dest_offset=frame.slot * self._capacity, count=len(frame.points))
-            src = wp.array(frame.offsets, dtype=wp.float32, device=self.device)
-            wp.copy(self._ring_offsets, src, dest_offset=frame.slot * self._capacity, count=len(frame.points))
-
-    def _gather(self, cur: _FrameClusters, want: np.ndarray) -> ClusterSamples:
-        """Segments of every cluster over its chain, then one gather launch."""
-        wp = self._wp
-        k = len(cur.count)
-        n = self.config.sample_points
-        history = list(self._history)  # oldest .. current
-        ages, idx, valid = _walk(history, want.astype(np.int64))
-        used = valid.sum(axis=1).astype(np.int32)
-        # segments in row-major (cluster, step) order: grouped by sample, oldest step last,
-        # the order the kernel walks them in
-        owner = np.nonzero(valid)[0]
-        a, j = ages[valid], idx[valid]  # a boolean mask reads row-major too
-        base, (start, count, fsums, offset_sums) = _stacked(history, ("start", "count", "sums", "offset_sums"))
-        slots = np.array([f.slot for f in history[::-1]], np.int64)  # by age
-        g = base[a] + j
-        seg_count = count[g]
-        seg_start = slots[a] * self._capacity + start[g]
-        seg_shift = np.zeros((len(g), 3))
-        if self.config.motion_compensation:
-            # every point moves to where the object was at the current frame's start:
-            # v * (t_now - t_frame) per segment here, - v * offset_s per point in the kernel
-            times = np.array([cur.time_s - f.time_s for f in history[::-1]])  # by age
-            seg_shift = cur.velocity[owner] * times[a][:, None]
-        moved = seg_shift * seg_count[:, None]
-        if self.config.motion_compensation:
-            moved -= cur.velocity[owner] * offset_sums[g, None]
-        term = fsums[g] + moved  # [S, 3]
-        seg_first = np.zeros(k + 1, np.int32)
-        seg_first[1:] = np.cumsum(used)
-        # per sample, step by step in age order: the same float sums as adding frame by frame
-        sums = np.zeros((k, 3))
-        for s in range(int(used.max(initial=0))):
-            rows = np.flatnonzero(used > s)
-            sums[rows] += term[seg_first[rows] + s]
-        total = np.bincount(owner, weights=seg_count, minlength=k).astype(np.int64) if len(owner) else np.zeros(k, np.int64)
+    def _sample(self, cur: _Frame, ages: dict, frames: int | None) -> ClusterSamples:
+        """Segments of every cluster over its chain and their sums, then one gather launch."""
+        wp, k, dev, t = self._wp, self._k, self.device, self._tables
+        c, cfg = cur.cluster_count, self.config
+        n = int(cfg.sample_points)
+        if c == 0:
+            e = np.zeros(0, np.int32)
+            return ClusterSamples(points=wp.to_torch(wp.zeros((0, n, 4), dtype=wp.float32, device=dev)), counts=e,
+                                  point_total=e, frames=e, centroid=np.zeros((0, 3), np.float32),
+                                  range_m=np.zeros(0, np.float32), velocity=np.zeros((0, 3), np.float32))
+        seg = [self._seg_start, self._seg_count, self._seg_shift]
+        sample = [self._sample_seg, self._sample_total, self._sample_centre, self._sample_velocity]
+        wp.launch(k.sum_cluster_samples, dim=c,
+                  inputs=[t["chain_age"], t["chain_idx"], t["count"], t["start"], t["sums"], t["offset_sums"],
+                          t["centroid"], t["velocity"], ages["slot"], ages["ahead"], self._edges, self._band_frames,
+                          int(frames or 0), int(bool(cfg.motion_compensation)), len(self._history), self.depth,
+                          self._cluster_capacity, self._capacity],
+                  outputs=[*seg, *sample, self._rows], device=dev)
+        rows = self._rows[:c].numpy()  # the per-cluster rows: the frame's one read at the end
+        total = rows[:, 0].astype(np.int64)
         if total.max(initial=0) > np.iinfo(np.int32).max // max(n, 1):
             raise InputError(f"Accumulator: a cluster accumulated {int(total.max())} points, too many to sample")
-        centre = sums / np.maximum(total, 1)[:, None]
-        if k and len(owner):
-            # a fresh buffer per frame: the caller may still hold the previous samples; every
-            # element is written by the kernel, so no zero fill
-            out = wp.empty((k, n, 4), dtype=wp.float32, device=self.device)
-            cat = lambda a, dt: np.ascontiguousarray(a, dtype=dt)  # noqa: E731
-            arr = lambda a, dt: wp.array(a, dtype=dt, device=self.device)  # noqa: E731
-            from liswarm.kernels.gather import gather_cluster_points, gather_cluster_rows
+        # a fresh buffer per frame: the caller may still hold the previous samples; every
+        # element is written by the kernel, so no zero fill
+        out = wp.empty((c, n, 4), dtype=wp.float32, device=dev)
+        from liswarm.kernels.gather import gather_cluster_points, gather_cluster_rows
 
-            # a thread per slot on a GPU; on the CPU backend (one thread) a thread per sample
-            cpu = wp.get_device(self.device).is_cpu
-            wp.launch(
-                gather_cluster_rows if cpu else gather_cluster_points,
-                dim=k if cpu else (k, n),
-                inputs=[
-                    self._ring,
-                    self._ring_offsets,
-                    arr(cat(seg_start, np.int32), wp.int32),
-                    arr(cat(seg_count, np.int32), wp.int32),
-                    arr(cat(seg_shift, np.float32), wp.vec3),
-                    arr(seg_first, wp.int32),
-                    arr(total.astype(np.int32), wp.int32),
-                    arr(centre.astype(np.float32), wp.vec3),
-                    arr((cur.velocity if self.config.motion_compensation else np.zeros((k, 3))).astype(np.float32), wp.vec3),
-                ],
-                outputs=[out],
-                device=self.device,
-            )
-        else:
-            out = wp.zeros((k, n, 4), dtype=wp.float32, device=self.device)
+        # a thread per slot on a GPU; on the CPU backend (one thread) a thread per sample
+        cpu = wp.get_device(dev).is_cpu
+        wp.launch(gather_cluster_rows if cpu else gather_cluster_points, dim=c if cpu else (c, n),
+                  inputs=[self._ring, self._ring_offsets, *seg, *sample], outputs=[out], device=dev)
         return ClusterSamples(
             points=wp.to_torch(out),
             counts=np.minimum(total, n).astype(np.int32),
             point_total=total.astype(np.int32),
-            frames=used,
-            centroid=centre.astype(np.float32),
-            range_m=np.linalg.norm(centre, axis=1).astype(np.float32),
-            velocity=cur.velocity.astype(np.float32),
+            frames=rows[:, 1].astype(np.int32),
+            centroid=rows[:, 2:5].astype(np.float32),
+            range_m=rows[:, 5].astype(np.float32),
+            velocity=rows[:, 6:9].astype(np.float32),
         )
+
+    def _last_predecessors(self) -> tuple[np.ndarray, np.ndarray]:
+        """(parent index, frames back) of the newest frame's clusters (-1, 0: none); for tests."""
+        c = self._history[-1].cluster_count if self._history else 0
+        if c == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return self._parent[:c].numpy().astype(np.int64), self._parent_age[:c].numpy().astype(np.int64)

@@ -2,18 +2,27 @@
 
 A drone show gives thousands of tracks but each detection gates with one or two of them, so the
 gated bipartite graph falls apart into tiny components. Stars (one track or one detection) are
-solved in bulk with NumPy; only components with several tracks *and* several detections go to
-scipy's linear_sum_assignment, each on its own small dense matrix.
+solved in bulk with NumPy, and so are the other small components (up to `ENUMERATE_MAX` tracks
+and detections): every matching of each is scored at once, shape by shape. Only larger
+components, and small ones whose best matching is tied to rounding, go to scipy's
+linear_sum_assignment, each on its own small dense matrix.
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
+from math import comb, factorial
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-__all__ = ["assign_components", "assign_dense"]
+__all__ = ["ENUMERATE_MAX", "assign_components", "assign_dense"]
+
+ENUMERATE_MAX = 5  # components with at most this many rows and columns are solved in bulk …
+_MATCHINGS_MAX = 256  # … when they have at most this many matchings (past it a solver call is cheaper)
+_TIE = 1e-9  # relative margin by which the best matching must win, else the solver decides
 
 
 def assign_components(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, row_count: int, col_count: int,
@@ -69,16 +78,21 @@ def assign_components(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, row_
     out_rows.append(r2)
     out_cols.append(c2)
 
-    # The rest: one dense solve per component, edges grouped by a sort.
-    hard = np.flatnonzero(~star & ~square)
+    # Small components: every matching scored at once, shape by shape
+    e = ENUMERATE_MAX + 1
+    small = ~star & ~square & _ENUMERABLE[np.minimum(comp_rows[comp], e - 1), np.minimum(comp_cols[comp], e - 1)]
+    small &= (comp_rows[comp] < e) & (comp_cols[comp] < e)
+    rs, cs, undecided = _assign_small(rows[small], cols[small], cost[small], comp[small], comp_rows, comp_cols,
+                                      threshold)
+    out_rows.append(rs)
+    out_cols.append(cs)
+
+    # The rest (and near-ties of the small ones): one dense solve per component, grouped by a sort.
+    hard = np.flatnonzero((~star & ~square & ~small) | np.isin(comp, undecided))
     if len(hard):
-        hard = hard[np.argsort(comp[hard], kind="stable")]
-        bounds = np.flatnonzero(np.r_[True, comp[hard][1:] != comp[hard][:-1], True])
-        for start, stop in zip(bounds[:-1], bounds[1:]):
-            edges = hard[start:stop]
-            r, c = assign_dense(rows[edges], cols[edges], cost[edges], threshold=threshold)
-            out_rows.append(r)
-            out_cols.append(c)
+        r, c = _assign_each(rows[hard], cols[hard], cost[hard], comp[hard], threshold)
+        out_rows.append(r)
+        out_cols.append(c)
     matched_rows = np.concatenate(out_rows)
     matched_cols = np.concatenate(out_cols)
     order = np.argsort(matched_rows, kind="stable")
@@ -118,6 +132,125 @@ def _assign_two_by_two(rows, cols, cost, comp, threshold=None):
     return rows[chosen], cols[chosen]
 
 
+_ENUMERABLE = np.array([[sum(comb(r, k) * comb(c, k) * factorial(k) for k in range(min(r, c) + 1)) <= _MATCHINGS_MAX
+                         for c in range(ENUMERATE_MAX + 1)] for r in range(ENUMERATE_MAX + 1)])
+
+
+@lru_cache(maxsize=None)
+def _matchings(row_count: int, col_count: int) -> np.ndarray:
+    """Every matching of ``row_count`` rows into ``col_count`` columns: [M, row_count], the
+    column of each row or ``col_count`` for none."""
+    out = []
+
+    def extend(row, used, chosen):
+        if row == row_count:
+            out.append(list(chosen))
+            return
+        for col in range(col_count + 1):
+            if col == col_count or not used >> col & 1:
+                chosen.append(col)
+                extend(row + 1, used | (1 << col if col < col_count else 0), chosen)
+                chosen.pop()
+
+    extend(0, 0, [])
+    return np.array(out, np.int64)
+
+
+def _local_index(comp, node, node_count):
+    """Rank of each edge's node among its component's nodes, and the nodes by (component, rank)."""
+    key = comp * node_count + node
+    nodes, inverse = np.unique(key, return_inverse=True)
+    first = np.r_[0, np.flatnonzero(np.diff(nodes // node_count)) + 1]
+    rank = np.arange(len(nodes)) - np.repeat(first, np.diff(np.r_[first, len(nodes)]))
+    return rank[inverse], nodes % node_count, nodes // node_count, rank
+
+
+def _assign_small(rows, cols, cost, comp, comp_rows, comp_cols, threshold=None):
+    """Components of at most `ENUMERATE_MAX` rows and columns (`_ENUMERABLE`): the optimum over all their matchings
+    (the same objective as `assign_dense`), computed for all components of one shape at once.
+
+    Returns (matched_rows, matched_cols, undecided components): a component whose best matching
+    beats the next by less than a relative `_TIE` is left to the solver, so the choice is the
+    solver's wherever rounding could decide it.
+    """
+    empty = np.zeros(0, np.int64)
+    if len(rows) == 0:
+        return empty, empty, empty
+    row_count, col_count = int(rows.max()) + 1, int(cols.max()) + 1
+    lr, row_of, row_comp, row_rank = _local_index(comp, rows, row_count)
+    lc, col_of, col_comp, col_rank = _local_index(comp, cols, col_count)
+    out_rows, out_cols, undecided = [], [], []
+    shape = comp_rows[comp] * (ENUMERATE_MAX + 1) + comp_cols[comp]
+    for key in np.unique(shape):
+        r, c = divmod(int(key), ENUMERATE_MAX + 1)
+        sel = shape == key
+        groups, g = np.unique(comp[sel], return_inverse=True)
+        matchings = _matchings(r, c)  # [M, r]
+        # weight of each row's choice: -inf (threshold) or +inf (none) off the edges, 0 unmatched
+        table = np.full((len(groups), r, c + 1), np.inf if threshold is None else -np.inf)
+        table[:, :, c] = 0.0
+        table[g, lr[sel], lc[sel]] = cost[sel] if threshold is None else threshold - cost[sel]
+        total = table[:, np.arange(r)[None, :], matchings].sum(axis=2)  # [G, M]
+        if threshold is None:  # most pairs first, then the least cost
+            pairs = (matchings < c).sum(axis=1)
+            valid = np.isfinite(total)
+            most = np.where(valid, pairs[None, :], -1).max(axis=1)
+            score = np.where(valid & (pairs[None, :] == most[:, None]), -total, -np.inf)
+        else:  # the most weight
+            score = total
+        best = np.argmax(score, axis=1)
+        top = score[np.arange(len(groups)), best]
+        margin = _TIE * (1.0 + np.abs(top))
+        close = (score >= (top - margin)[:, None]).sum(axis=1) > 1
+        undecided.append(groups[close])
+        keep = ~close
+        chosen = matchings[best[keep]]  # [G', r]
+        gi, ri = np.nonzero(chosen < c)
+        comp_g = groups[keep][gi]
+        out_rows.append(row_of[np.searchsorted(row_comp * (ENUMERATE_MAX + 1) + row_rank,
+                                               comp_g * (ENUMERATE_MAX + 1) + ri)])
+        out_cols.append(col_of[np.searchsorted(col_comp * (ENUMERATE_MAX + 1) + col_rank,
+                                               comp_g * (ENUMERATE_MAX + 1) + chosen[gi, ri])])
+    return np.concatenate(out_rows), np.concatenate(out_cols), np.concatenate(undecided)
+
+
+def _assign_each(rows, cols, cost, comp, threshold=None):
+    """`assign_dense` on each component, its local indices found for all components at once."""
+    order = np.argsort(comp, kind="stable")
+    rows, cols, cost, comp = rows[order], cols[order], cost[order], comp[order]
+    lr, row_of, row_comp, _ = _local_index(comp, rows, int(rows.max()) + 1)
+    lc, col_of, col_comp, _ = _local_index(comp, cols, int(cols.max()) + 1)
+    bounds = np.flatnonzero(np.r_[True, comp[1:] != comp[:-1], True])
+    comps = comp[bounds[:-1]]
+    row_lo, row_hi = np.searchsorted(row_comp, comps), np.searchsorted(row_comp, comps, side="right")
+    col_lo, col_hi = np.searchsorted(col_comp, comps), np.searchsorted(col_comp, comps, side="right")
+    out_rows, out_cols = [], []
+    for i in range(len(comps)):
+        e = slice(bounds[i], bounds[i + 1])
+        matrix, edge = _dense_matrix(lr[e], lc[e], cost[e], row_hi[i] - row_lo[i], col_hi[i] - col_lo[i], threshold)
+        sol_r, sol_c = linear_sum_assignment(matrix)
+        keep = edge[sol_r, sol_c]
+        out_rows.append(row_of[row_lo[i] + sol_r[keep]])
+        out_cols.append(col_of[col_lo[i] + sol_c[keep]])
+    return np.concatenate(out_rows), np.concatenate(out_cols)
+
+
+def _dense_matrix(r, c, cost, row_count, col_count, threshold=None):
+    """The cost matrix `assign_dense` solves (local indices r, c) and its edge mask."""
+    if threshold is None:
+        # A non-edge must cost more than any full matching of real edges, so the solver first
+        # maximises the number of gated pairs and only then their cost.
+        spread = float(cost.max() - min(cost.min(), 0.0)) + 1.0
+        matrix = np.full((row_count, col_count), spread * (min(row_count, col_count) + 1))
+        matrix[r, c] = cost
+    else:
+        matrix = np.zeros((row_count, col_count))
+        matrix[r, c] = cost - threshold
+    edge = np.zeros(matrix.shape, dtype=bool)
+    edge[r, c] = True
+    return matrix, edge
+
+
 def assign_dense(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, *, threshold: float | None = None):
     """linear_sum_assignment on the dense matrix of the given edges.
 
@@ -127,14 +260,7 @@ def assign_dense(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, *, thresh
     """
     unique_rows, r = _compact(rows)
     unique_cols, c = _compact(cols)
-    # A non-edge must cost more than any full matching of real edges, so the solver first
-    # maximises the number of gated pairs and only then their cost.
-    spread = float(cost.max() - min(cost.min(), 0.0)) + 1.0
-    big = spread * (min(len(unique_rows), len(unique_cols)) + 1)
-    matrix = np.full((len(unique_rows), len(unique_cols)), big if threshold is None else 0.0)
-    edge = np.zeros(matrix.shape, dtype=bool)
-    matrix[r, c] = cost if threshold is None else cost - threshold
-    edge[r, c] = True
+    matrix, edge = _dense_matrix(r, c, cost, len(unique_rows), len(unique_cols), threshold)
     sol_r, sol_c = linear_sum_assignment(matrix)
     keep = edge[sol_r, sol_c]
     return unique_rows[sol_r[keep]], unique_cols[sol_c[keep]]

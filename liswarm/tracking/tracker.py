@@ -1,8 +1,12 @@
 """Multi-object tracker: batched Kalman filters, gated optimal assignment, track lifecycle.
 
 One `Tracker.update` reads predict → associate → update → birth → death. Every step works on
-arrays of all live tracks at once (no per-track Python on the hot path); only the rare gated
-components with several tracks and several detections reach a per-component solver call.
+arrays of all live tracks at once (no per-track Python on the hot path): gating is one k-d tree
+over the detections searched within each track's own radius (the gate plus how far its speed
+carries it over the spread of the frame's measurement times), and assignment solves the gated
+graph component by component, the small ones in bulk (liswarm/tracking/assign.py); only the
+rare larger components reach a per-component solver call. `Tracker.step` returns the frame as
+arrays; `Track` objects are built only when asked for (`Tracker.tracks`, `update`).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ __all__ = ["STATES", "TABLE_COLUMNS", "Track", "TrackList", "Tracker"]
 
 STATES = ("tentative", "confirmed", "lost")
 TABLE_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points")
-_NEIGHBOURS = 4  # detections looked up per track before an exact fallback query
+_NEIGHBOURS = 3  # detections looked up per track before an exact fallback query
 _SWARM_NEIGHBOURS = 16  # nearest confirmed tracks whose velocities form the swarm prior
 
 
@@ -66,6 +70,16 @@ class TrackList(list):
     def __init__(self, tracks=(), arrays: dict | None = None):
         super().__init__(tracks)
         self.arrays = arrays if arrays is not None else {}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict) -> TrackList:
+        """The `Track` objects of one frame of `Tracker.step` arrays (positions are row views)."""
+        if not arrays:
+            return cls()
+        columns = [arrays[name].tolist() if arrays[name].ndim == 1 else list(arrays[name]) for name in
+                   ("track_id", "state", "position", "velocity", "label", "score", "points", "hits", "misses", "age",
+                    "measurement")]
+        return cls(map(Track, *columns), arrays)
 
 
 class Tracker:
@@ -111,7 +125,8 @@ class Tracker:
         self._meas = np.zeros((0, 3))  # this frame's detection of each track (NaN: missed)
         self._meas_t = np.zeros(0)
         self._history: list[dict] = []
-        self.tracks: TrackList = TrackList()
+        self._last: dict = {}  # the last frame's arrays
+        self._tracks: TrackList | None = TrackList()
 
     # ------------------------------------------------------------------ public
     def update(self, detections: Detections, time_s: float, *, frame: int | None = None) -> TrackList:
@@ -122,21 +137,15 @@ class Tracker:
             time_s: frame reference time (frame start) [s]; reported states are predicted to it.
             frame: frame index (default: one more than the last).
         """
-        arrays = self.step(detections, time_s, frame=frame)
-        tracks = TrackList(
-            [
-                Track(i, s, p, v, lab, sc, pt, h, m, a, z)
-                for i, s, p, v, lab, sc, pt, h, m, a, z in zip(
-                    arrays["track_id"].tolist(), arrays["state"].tolist(), arrays["position"],
-                    arrays["velocity"], arrays["label"].tolist(), arrays["score"].tolist(),
-                    arrays["points"].tolist(), arrays["hits"].tolist(), arrays["misses"].tolist(),
-                    arrays["age"].tolist(), arrays["measurement"],
-                )
-            ],
-            arrays,
-        )
-        self.tracks = tracks
-        return tracks
+        self.step(detections, time_s, frame=frame)
+        return self.tracks
+
+    @property
+    def tracks(self) -> TrackList:
+        """The last frame's live tracks as `Track` objects (built on first use after a `step`)."""
+        if self._tracks is None:
+            self._tracks = TrackList.from_arrays(self._last)
+        return self._tracks
 
     def step(self, detections: Detections, time_s: float, *, frame: int | None = None) -> dict:
         """`update` without building `Track` objects (the fast path for thousands of tracks).
@@ -187,6 +196,7 @@ class Tracker:
         arrays = self._report(time_s)
         if self.keep_history:
             self._history.append(arrays)
+        self._last, self._tracks = arrays, None
         return arrays
 
     def table(self, *, states: tuple[str, ...] = ("confirmed", "lost"), backfill: bool = True,
@@ -246,23 +256,16 @@ class Tracker:
         det_t = detections.time_s
         t_ref = float(np.median(det_t))
         ref = self.model.propagate(self._x[sub], t_ref - self._t[sub])[:, 0]  # positions at the median measurement time
-        # a detection measured away from t_ref may sit up to |v| * |t - t_ref| further away
-        speed = np.linalg.norm(self._x[sub, 1], axis=1).max() if k > 1 else 0.0
-        radius = cfg.gate_m + speed * float(np.abs(det_t - t_ref).max())
-        tree = cKDTree(detections.position)
-        neighbours = min(_NEIGHBOURS, det_count)
-        dist, idx = tree.query(ref, k=neighbours, distance_upper_bound=radius)
-        dist, idx = dist.reshape(count, neighbours), idx.reshape(count, neighbours)
-        ok = np.isfinite(dist)
-        rows = np.repeat(np.arange(count), neighbours)[ok.ravel()]
-        cols = idx.ravel()[ok.ravel()]
-        full = np.flatnonzero(ok[:, -1]) if neighbours < det_count else np.zeros(0, np.int64)
-        if len(full):  # more detections inside the radius than looked up: take them all
-            lists = tree.query_ball_point(ref[full], radius)
-            extra_rows = np.repeat(full, [len(item) for item in lists])
-            extra_cols = np.concatenate([np.asarray(item, np.int64) for item in lists])
-            keep = ~np.isin(rows, full)
-            rows, cols = np.concatenate([rows[keep], extra_rows]), np.concatenate([cols[keep], extra_cols])
+        # a detection measured away from t_ref may sit up to |v| * |t - t_ref| further away: with
+        # constant velocity that bounds each track's own pairs exactly (its own speed); other
+        # models take the fastest track's speed for all
+        span = float(np.abs(det_t - t_ref).max())
+        if k == 2:
+            radius = cfg.gate_m + np.linalg.norm(self._x[sub, 1], axis=1) * span
+        else:
+            speed = np.linalg.norm(self._x[sub, 1], axis=1).max() if k > 1 else 0.0
+            radius = np.full(count, cfg.gate_m + speed * span)
+        rows, cols = _pairs_within(detections.position, ref, radius * (1.0 + 1e-9) + 1e-9)
         rows = sub[rows]  # local → track index
         # exact prediction of each pair to its detection's time, then the real gate
         dt = np.maximum(det_t[cols] - self._t[rows], 0.0)
@@ -464,6 +467,39 @@ class Tracker:
             "measurement": self._meas.copy(),  # the raw detection of this frame (NaN: missed)
             "measurement_time": self._meas_t.copy(),
         }
+
+
+def _pairs_within(points: np.ndarray, centres: np.ndarray, radius: np.ndarray):
+    """Every (centre i, point j) with |points[j] - centres[i]| < radius[i], sorted by (i, j).
+
+    A k-d tree over the points answers two nearest-neighbour queries (the centres of the 95 %
+    smallest radii with their largest radius, the rest with theirs); the centres with
+    `_NEIGHBOURS` points inside get all of theirs from a ball query.
+    """
+    if len(centres) == 0 or len(points) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)  # built every frame: build fast
+    k = min(_NEIGHBOURS, len(points))
+    cut = np.partition(radius, (len(radius) - 1) * 95 // 100)[(len(radius) - 1) * 95 // 100]
+    rows, cols, full = [], [], []
+    for sel in (np.flatnonzero(radius <= cut), np.flatnonzero(radius > cut)):
+        if len(sel) == 0:
+            continue
+        dist, idx = tree.query(centres[sel], k=k, distance_upper_bound=float(radius[sel].max()))
+        ok = dist.reshape(len(sel), k) < radius[sel, None]
+        whole = ok[:, -1] if k < len(points) else np.zeros(len(sel), bool)
+        full.append(sel[whole])
+        ok[whole] = False
+        rows.append(np.repeat(sel, k)[ok.ravel()])
+        cols.append(idx.reshape(len(sel), k)[ok])
+    full = np.concatenate(full)
+    if len(full):  # more points inside than looked up: take them all
+        lists = tree.query_ball_point(centres[full], radius[full])
+        rows.append(np.repeat(full, [len(item) for item in lists]))
+        cols.append(np.concatenate([np.asarray(item, np.int64) for item in lists]))
+    rows, cols = np.concatenate(rows), np.concatenate(cols).astype(np.int64)
+    order = np.argsort(rows * len(points) + cols, kind="stable")
+    return rows[order], cols[order]
 
 
 _SORTED_LABELS = np.asarray(sorted(LABELS))
