@@ -195,6 +195,22 @@ def test_field_variants(tmp_path, rng):
     assert (fr.reflectivity == 7).all()
 
 
+def test_nan_offsets_drop_their_rows(tmp_path, rng):
+    # float offsets: the reader skips the frame's NaN/inf pass over them only when all are finite
+    n = 100
+    rec = np.zeros(n, [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("t", "<f4")])
+    rec["x"], rec["y"], rec["z"] = rng.uniform(1, 10, (n, 3)).T
+    rec["t"] = np.linspace(0, 0.09, n)
+    for bad_t, dropped in ((None, 0), (np.nan, 1), (np.inf, 1)):
+        if bad_t is not None:
+            rec["t"][17] = bad_t
+        path = tmp_path / "t.pcd"
+        path.write_bytes(header(["x", "y", "z", "t"], [4] * 4, list("FFFF"), [1] * 4, n, "binary") + rec.tobytes())
+        fr = next(read_frames(path))
+        assert (fr.dropped_invalid, fr.point_count) == (dropped, n - dropped)
+        assert np.isfinite(fr.offset_s).all()
+
+
 def test_bad_pcd_files(tmp_path, rng):
     xyz, inten, t = cloud(rng, 50)
     good = header(*FIELDS, 50, "binary") + records(xyz, inten, t).tobytes()
