@@ -283,9 +283,8 @@ def _pack_cell(ix: int, iy: int, iz: int, bits: int):
 
 
 @wp.func
-def _lower_bound(keys: wp.array(dtype=wp.int64), n: int, key: wp.int64):
-    lo = int(0)
-    hi = n
+def _lower_bound_in(keys: wp.array(dtype=wp.int64), lo: int, hi: int, key: wp.int64):
+    # first index in [lo, hi) whose key is >= key (hi if none); keys ascending
     while lo < hi:
         mid = (lo + hi) >> 1
         if keys[mid] < key:
@@ -293,6 +292,11 @@ def _lower_bound(keys: wp.array(dtype=wp.int64), n: int, key: wp.int64):
         else:
             hi = mid
     return lo
+
+
+@wp.func
+def _lower_bound(keys: wp.array(dtype=wp.int64), n: int, key: wp.int64):
+    return _lower_bound_in(keys, 0, n, key)
 
 
 @wp.func
@@ -306,14 +310,7 @@ def _lower_bound_from(keys: wp.array(dtype=wp.int64), lo: int, n: int, key: wp.i
         lo = hi + 1
         hi = hi + step
         step = step * 2
-    hi = wp.min(hi, n)
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if keys[mid] < key:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
+    return _lower_bound_in(keys, lo, wp.min(hi, n), key)
 
 
 @wp.kernel
