@@ -72,17 +72,22 @@ def test_reframe_step_back_across_a_boundary_falls_back(rng):
 CARTESIAN = [(1, t, p) for t, p in _V1_TYPES.items() if not p.spherical] + [(2, t, p) for t, p in _V2_TYPES.items()]
 
 
-@pytest.mark.parametrize("major,data_type,ptype", CARTESIAN, ids=[f"v{m}-type{t}" for m, t, _ in CARTESIAN])
-def test_cartesian_points_equal_structured_decode(rng, major, data_type, ptype):
+def _package_layout(major, ptype, *, odd_gap):
+    # 40 packages in runs of adjacent ones separated by gaps (frame headers, other packages),
+    # one gap at an odd offset when asked: (package header dtype, slots, package dtype, offsets, end)
     head = np.dtype(_PKG_V1 if major == 1 else _PKG_V2)
     slots = ptype.slots or 96
     pk = np.dtype([("head", head), ("pts", ptype.dtype, (slots,))])
-    # runs of adjacent packages separated by gaps (frame headers, other packages) at odd offsets
-    count, offs, at = 40, [], 25
-    for i in range(count):
+    offs, at = [], 25
+    for i in range(40):
         offs.append(at)
-        at += pk.itemsize + (24 if i % 7 == 6 else 0) + (3 if i == 20 else 0)
-    offs = np.asarray(offs, np.int64)
+        at += pk.itemsize + (24 if i % 7 == 6 else 0) + (3 if odd_gap and i == 20 else 0)
+    return head, slots, pk, np.asarray(offs, np.int64), at
+
+
+@pytest.mark.parametrize("major,data_type,ptype", CARTESIAN, ids=[f"v{m}-type{t}" for m, t, _ in CARTESIAN])
+def test_cartesian_points_equal_structured_decode(rng, major, data_type, ptype):
+    head, slots, pk, offs, at = _package_layout(major, ptype, odd_gap=True)
     base = rng.integers(0, 256, at + 5, dtype=np.uint8)
     xyz, refl = _cartesian_points(base, offs, ptype, slots, head.itemsize, pk.itemsize)
     want_xyz, want_refl = _slot_points(_gather(base, offs, pk)["pts"], ptype)  # structured-dtype decode
@@ -156,14 +161,7 @@ def test_block_decode_equals_whole_decode(rng, monkeypatch, major, data_type, pt
     # `_decode_cartesian` (blocks through scratch buffers, padding dropped on the way) against the
     # plain decode of every row, then a mask; runs of padding and scattered padding (the mask path)
     monkeypatch.setattr(livox, "_BLOCK_ROWS", block_rows)
-    head = np.dtype(_PKG_V1 if major == 1 else _PKG_V2)
-    slots = ptype.slots or 96
-    pk = np.dtype([("head", head), ("pts", ptype.dtype, (slots,))])
-    count, offs, at = 40, [], 25
-    for i in range(count):
-        offs.append(at)
-        at += pk.itemsize + (24 if i % 7 == 6 else 0)
-    offs = np.asarray(offs, np.int64)
+    head, slots, pk, offs, at = _package_layout(major, ptype, odd_gap=False)
     base = rng.integers(0, 256, at, dtype=np.uint8)  # the last package ends at the end of the buffer
     for i, o in enumerate(offs.tolist()):
         pts = np.ndarray((slots,), ptype.dtype, buffer=base, offset=o + head.itemsize)
@@ -174,6 +172,7 @@ def test_block_decode_equals_whole_decode(rng, monkeypatch, major, data_type, pt
             if i == 11:  # scattered no-returns
                 for axis in "xyz":
                     pts[f"{axis}{r}"][::3] = 0
+    count = len(offs)
     pkg_time = 5.0 + 1e-3 * np.arange(count)
     step = np.full(count, 1e-3 / slots)
     want_xyz, want_refl = _cartesian_points(base, offs, ptype, slots, head.itemsize, pk.itemsize)
