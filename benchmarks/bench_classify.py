@@ -45,7 +45,7 @@ def _timed(fn, sync, reps):
     return statistics.median(times), result
 
 
-def run(device: str, counts: list[int], reps: int, feature_limit: int) -> list[dict]:
+def run(device: str, counts: list[int], reps: int, feature_limit: int, weights=None) -> list[dict]:
     import torch
 
     from liswarm.config import AccumulateConfig
@@ -55,7 +55,7 @@ def run(device: str, counts: list[int], reps: int, feature_limit: int) -> list[d
     from liswarm.stages.accumulate import Accumulator
 
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
-    clf = Classifier.load(device=device)
+    clf = Classifier.load(weights, device=device)
     rng = np.random.default_rng(0)
     rows = []
     for count in counts:
@@ -95,8 +95,9 @@ def main(argv=None):
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--feature-limit", type=int, default=2000, help="clusters whose alpha shapes are timed (then scaled)")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--weights", type=Path, default=None, help="weights file (default: the shipped weights)")
     args = ap.parse_args(argv)
-    rows = run(args.device, [int(c) for c in args.clusters.split(",")], args.reps, args.feature_limit)
+    rows = run(args.device, [int(c) for c in args.clusters.split(",")], args.reps, args.feature_limit, args.weights)
     head = ("clusters", "accumulate", "NN", "alpha feat.", "RF", "frame: feat. off", "frame: feat. on", "frame: RF")
     print(f"recognition per frame on {args.device} [ms]")
     print(" | ".join(f"{h:>16}" for h in head))

@@ -84,3 +84,39 @@ def test_features_of_a_flat_elongated_cluster(rng):
     assert named["eig_ratio_1"] == pytest.approx((0.15 / 0.6) ** 2, rel=0.2)
     assert named["refl_mean"] == pytest.approx(refl.mean() / 255, rel=1e-5)
     assert named["has_reflectivity"] == 1.0
+
+
+def test_network_descriptors_of_a_known_cluster():
+    import torch
+
+    from liswarm.recognition.model import DESCRIPTOR_NAMES, global_descriptors, prepare_points
+    from liswarm.recognition.samples import pad_point_sets
+
+    # a 1.0 m (lateral) x 0.2 m (depth) x 0.1 m (vertical) slab 100 m away along +y, moving along
+    # the line of sight at 10 m/s: its heading extents are its depth and its lateral size
+    corners = np.array([[dx, dy, dz] for dx in (-0.5, 0.5) for dy in (-0.1, 0.1) for dz in (-0.05, 0.05)])
+    refl = np.array([10.0, 20, 30, 40, 50, 60, 70, 80])
+    s = pad_point_sets([np.c_[corners + [0.0, 100.0, 0.0], refl]], 64, frames=[2])
+    s.velocity = np.array([[0.0, 10.0, 0.0]], np.float32)
+    t = lambda a: torch.as_tensor(np.asarray(a))  # noqa: E731
+    x, mask, has = prepare_points(t(s.points), t(s.centroid), t(s.counts))
+    d = global_descriptors(x, mask, has, t(s.point_total), t(s.range_m), t(s.frames), t(s.velocity), t(s.centroid))
+    named = dict(zip(DESCRIPTOR_NAMES, d[0].tolist()))
+    assert named["extent_depth"] == pytest.approx(0.2, abs=1e-5)
+    assert named["extent_lateral"] == pytest.approx(1.0, abs=1e-5)
+    assert named["extent_vertical"] == pytest.approx(0.1, abs=1e-5)
+    assert named["extent_along_heading"] == pytest.approx(0.2, abs=1e-5)
+    assert named["extent_across_heading"] == pytest.approx(1.0, abs=1e-5)
+    assert named["speed_radial_10mps"] == pytest.approx(1.0, abs=1e-6)
+    assert named["speed_lateral_10mps"] == pytest.approx(0.0, abs=1e-6)
+    assert named["angular_extent_10mrad"] == pytest.approx(1.0 / 100.0 / 0.01, rel=1e-4)
+    assert named["log_points_per_frame_r2"] == pytest.approx(np.log1p(8 / 2) / np.log(1000), rel=1e-5)
+    assert named["refl_median"] == pytest.approx(40 / 255, rel=1e-5)  # the lower middle of 8
+    assert named["refl_min"] == pytest.approx(10 / 255, rel=1e-5)
+    # no reflectivity (a format without intensity): the reflectivity statistics are 0
+    s.points[..., 3] = np.nan
+    x, mask, has = prepare_points(t(s.points), t(s.centroid), t(s.counts))
+    d = global_descriptors(x, mask, has, t(s.point_total), t(s.range_m), t(s.frames), t(s.velocity), t(s.centroid))
+    named = dict(zip(DESCRIPTOR_NAMES, d[0].tolist()))
+    assert all(named[k] == 0.0 for k in ("refl_mean", "refl_std", "refl_max", "refl_min", "refl_median", "has_reflectivity"))
+    assert torch.isfinite(d).all()

@@ -75,8 +75,9 @@ def test_shipped_weights_on_fresh_simulated_scenes():
     assert known.sum() >= 40
     accuracy = (labels == truth)[known & near].mean()
     # the issue's target is 0.99 (measured on 60 fresh scenes: see the eval-classifier report);
-    # this small set checks the shipped weights really classify, with room for 1-2 misses
-    assert accuracy >= 0.95, f"10-frame accuracy {accuracy:.4f} on {int((known & near).sum())} samples"
+    # on these ~165 samples the shipped weights miss 1 (0.994); 0.98 leaves room for 3 misses and
+    # still fails the first shipped weights (0.964)
+    assert accuracy >= 0.98, f"10-frame accuracy {accuracy:.4f} on {int((known & near).sum())} samples"
 
 
 def test_commands_refuse_bad_options(tmp_path):
@@ -90,4 +91,50 @@ def test_commands_refuse_bad_options(tmp_path):
         eval_classifier(weights=None, json=tmp_path / "e.json", scenes=1, targets=1, seed=5, train_scenes=1,
                         segment="voxels", downsampling=False, device="cpu")
     with pytest.raises(InputError, match="scenes"):
-        train(out=tmp_path, scenes=0, targets=1, epochs=1, seed=0, alpha_features=False, init=None, threads=0)
+        train(out=tmp_path, scenes=0, targets=1, epochs=1, seed=0, alpha_features=False, init=None, threads=0, device="cpu",
+              widths="8,16", hidden=8)
+
+
+_NO_CLI = """
+import sys
+
+class _Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("typer", "rich", "safetensors"):
+            raise ImportError(f"{name} is not installed here")
+
+sys.meta_path.insert(0, _Block())
+from liswarm.recognition.train import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_headless_training_entry_point(tmp_path):
+    # a GPU box with numpy/scipy/torch/warp/trimesh/scikit-learn only (no typer, rich or
+    # safetensors) trains and writes weights that liswarm loads
+    import subprocess
+    import sys
+
+    args = ["--out", str(tmp_path), "--scenes", "1", "--targets", "3", "--epochs", "1", "--widths", "8,16", "--hidden", "8"]
+    run = subprocess.run([sys.executable, "-c", _NO_CLI, *args], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "wrote" in run.stdout
+    clf = Classifier.load(tmp_path / "pointnet.safetensors")
+    assert clf.meta["train_scenes"] == 1 and clf.meta["widths"] == [8, 16]
+    bad = subprocess.run([sys.executable, "-c", _NO_CLI, "--out", str(tmp_path), "--scenes", "0"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "scenes" in bad.stderr
+
+
+def test_training_targets_never_fly_through_the_sensor():
+    from liswarm.recognition.dataset import MIN_RANGE_M, draw_targets
+    from liswarm.sim import SensorConfig
+
+    sensor = SensorConfig()
+    rng = np.random.default_rng(5)
+    origin = np.asarray(sensor.position)
+    closest = []
+    for _ in range(200):
+        for t in draw_targets(rng, sensor, 6, seconds=1.5, ranges=(5.0, 40.0)):  # near and fast: the hard case
+            path = np.asarray(t.position) + np.linspace(0, 1.5, 31)[:, None] * np.asarray(t.velocity)
+            closest.append(np.linalg.norm(path - origin, axis=1).min())
+    assert min(closest) >= MIN_RANGE_M - 1e-6

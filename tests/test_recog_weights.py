@@ -112,3 +112,36 @@ def test_shipped_weights_load_and_are_small():
     assert SHIPPED.stat().st_size < 4_000_000
     clf = Classifier.load()
     assert clf.meta["classes"] == ["drone", "bird"]
+
+
+def test_weights_written_without_the_safetensors_package_load(tmp_path, rng):
+    from liswarm.recognition.weights_io import FORMAT, VERSION, _write_safetensors
+
+    path, model = _small(tmp_path)
+    other = tmp_path / "plain.safetensors"
+    _write_safetensors(other, model.state_dict(), {"format": FORMAT, "version": str(VERSION)})
+    (tmp_path / "plain.json").write_text((tmp_path / "w.json").read_text())
+    s = _samples(rng)
+    torch.testing.assert_close(Classifier.load(other).logits(s), Classifier.load(path).logits(s))
+
+
+def test_older_meta_without_descriptor_names(tmp_path, rng):
+    from liswarm.recognition.model import LEGACY_DESCRIPTOR_NAMES
+
+    torch.manual_seed(0)
+    model = PointNetClassifier(widths=(16, 32), hidden=16, descriptor_count=len(LEGACY_DESCRIPTOR_NAMES)).eval()
+    meta = dict(META, descriptor_count=len(LEGACY_DESCRIPTOR_NAMES))
+    clf = Classifier.load(save_weights(tmp_path / "old.safetensors", model.state_dict(), meta))
+    assert clf.descriptor_names == LEGACY_DESCRIPTOR_NAMES
+    assert clf.logits(_samples(rng)).shape == (6, 2)
+    bad = save_weights(tmp_path / "names.safetensors", model.state_dict(), dict(meta, descriptor_names=["colour"]))
+    with pytest.raises(InputError, match="colour"):
+        Classifier.load(bad)
+
+
+def test_shared_layers_run_as_the_conv1d_they_store(rng):
+    # the shared layers run as matrix products over [C·n] rows: the same as the Conv1d stack
+    torch.manual_seed(0)
+    model = PointNetClassifier(widths=(16, 32), hidden=16, mean_pool=True).eval()
+    x = torch.randn(5, 4, 64)
+    torch.testing.assert_close(model._shared_points(x), model.shared(x).transpose(1, 2), rtol=1e-5, atol=1e-5)

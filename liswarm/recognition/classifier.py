@@ -23,6 +23,17 @@ def _torch_device(device, samples=None):
     return torch.device("cpu")
 
 
+def _descriptor_names(meta: dict) -> tuple:
+    """The fused descriptors of a meta; older metas without ``descriptor_names`` used the first
+    ``descriptor_count`` of `DESCRIPTOR_NAMES` (then the alpha-shape features)."""
+    from liswarm.recognition.model import DESCRIPTOR_NAMES
+
+    if "descriptor_names" in meta:
+        return tuple(meta["descriptor_names"])
+    alpha = len(meta.get("alpha_mean", [])) if meta.get("alpha_features") else 0
+    return DESCRIPTOR_NAMES[: int(meta.get("descriptor_count", len(DESCRIPTOR_NAMES))) - alpha]
+
+
 class Classifier:
     """The PointNet classifier with its weights and meta.
 
@@ -36,6 +47,7 @@ class Classifier:
         self.model.to(self.device)
         self.unknown_below_points = int(meta.get("unknown_below_points", 3))
         self.alpha_features = bool(meta.get("alpha_features", False))
+        self.descriptor_names = _descriptor_names(meta)
         self.batch_size = 4096
 
     @classmethod
@@ -45,17 +57,22 @@ class Classifier:
         Raises:
             InputError: the file is missing, not a safetensors file, or not liswarm's PointNet.
         """
-        from liswarm.recognition.model import PointNetClassifier
+        from liswarm.recognition.model import DESCRIPTOR_NAMES, PointNetClassifier
         from liswarm.recognition.weights_io import SHIPPED, load_weights
 
         path = SHIPPED if weights in (None, "") else weights
         state, meta = load_weights(path)
+        names = meta.get("descriptor_names", [])
+        unknown = [n for n in names if n not in DESCRIPTOR_NAMES] if isinstance(names, list) else [names]
+        if unknown:
+            raise InputError(f"{path}: descriptors {unknown!r} unknown to this liswarm")
         try:
             model = PointNetClassifier(
                 widths=tuple(int(w) for w in meta["widths"]),
                 descriptor_count=int(meta["descriptor_count"]),
                 hidden=int(meta["hidden"]),
                 class_count=len(meta["classes"]),
+                mean_pool=bool(meta.get("mean_pool", False)),
             )
             model.load_state_dict(state, strict=True)
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
@@ -80,7 +97,7 @@ class Classifier:
         tab = lambda a: torch.as_tensor(np.ascontiguousarray(a)).to(dev)  # noqa: E731
         centroid, counts = tab(samples.centroid), tab(samples.counts)
         total, rng_m, frames = tab(samples.point_total), tab(samples.range_m), tab(samples.frames)
-        speed = tab(np.linalg.norm(samples.velocity, axis=1).astype(np.float32))
+        velocity = tab(np.asarray(samples.velocity, np.float32))
         if self.alpha_features and alpha is None:
             alpha = self._alpha(samples)
         out = []
@@ -88,7 +105,8 @@ class Classifier:
             for a in range(0, len(samples), self.batch_size):
                 b = slice(a, a + self.batch_size)
                 x, mask, has = prepare_points(pts[b], centroid[b], counts[b])
-                d = global_descriptors(x, mask, has, total[b], rng_m[b], frames[b], speed[b])
+                d = global_descriptors(x, mask, has, total[b], rng_m[b], frames[b], velocity[b], centroid[b],
+                                       names=self.descriptor_names)
                 if self.alpha_features:
                     d = torch.cat([d, tab(alpha[b])], dim=1)
                 out.append(self.model(x, mask, d))

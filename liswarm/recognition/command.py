@@ -3,16 +3,22 @@
 from __future__ import annotations
 
 import json as _json
-import time
 from pathlib import Path
 
 import typer
 
 from liswarm.errors import InputError
+from liswarm.recognition.train import (
+    DEFAULT_EPOCHS,
+    DEFAULT_HIDDEN,
+    DEFAULT_SCENES,
+    DEFAULT_TARGETS,
+    DEFAULT_WIDTHS,
+    TRAIN_SEED,
+)
 
 __all__ = ["eval_classifier", "train"]
 
-TRAIN_SEED = 0
 EVAL_SEED = 20261213  # never used for training
 
 
@@ -30,37 +36,34 @@ def _dataset(seed, scenes, targets, label, segment="truth", downsample=None, mot
 
 def train(
     out: Path = typer.Option(..., "--out", help="Folder for pointnet.safetensors + pointnet.json."),
-    scenes: int = typer.Option(160, help="Simulated scenes (each ~1.5 s, a few targets)."),
-    targets: int = typer.Option(6, help="Targets per scene."),
-    epochs: int = typer.Option(28, help="Training epochs."),
+    scenes: int = typer.Option(DEFAULT_SCENES, help="Simulated scenes (each 1.5 s)."),
+    targets: int = typer.Option(DEFAULT_TARGETS, help="Targets per scene."),
+    epochs: int = typer.Option(DEFAULT_EPOCHS, help="Training epochs."),
     seed: int = typer.Option(TRAIN_SEED, help="Seed of the training scenes and of the network."),
     alpha_features: bool = typer.Option(False, help="Fuse the alpha-shape features into the network."),
     init: Path = typer.Option(None, "--init", help="Start from these weights (fine-tuning)."),
-    threads: int = typer.Option(0, help="torch CPU threads (0 = torch's default; 1 is faster on a busy machine)."),
+    threads: int = typer.Option(1, help="torch CPU threads (0 = torch's default; 1 is fastest on a busy machine)."),
+    device: str = typer.Option("cpu", help="Device of the simulation and the training: cpu or cuda:0."),
+    widths: str = typer.Option(",".join(map(str, DEFAULT_WIDTHS)), help="Conv1D widths, e.g. 64,128,256 (paper-sized)."),
+    hidden: int = typer.Option(DEFAULT_HIDDEN, help="Width of the MLP head."),
 ):
     """Train the drone/bird PointNet on simulated scenes and write its weights."""
-    import torch
+    from functools import partial
 
-    from liswarm.recognition.train import train_pointnet
-    from liswarm.recognition.weights_io import load_weights, save_weights
+    from liswarm.progress import progress
+    from liswarm.recognition.train import train_to_folder
 
+    try:
+        layer_widths = tuple(int(w) for w in str(widths).split(","))
+    except ValueError:
+        raise InputError(f"--widths: expected comma-separated integers, got {widths!r}") from None
     if threads > 0:
-        torch.set_num_threads(threads)
-    init_state = load_weights(init)[0] if init is not None else None
+        import torch
 
-    if scenes < 1 or epochs < 1 or targets < 1:
-        raise InputError(f"train: scenes, targets and epochs must be >= 1, got {scenes}, {targets}, {epochs}")
-    t0 = time.perf_counter()
-    data = _dataset(seed, scenes, targets, "simulating training scenes")
-    sim_s = time.perf_counter() - t0
-    typer.echo(f"{len(data)} samples ({int((data.label == 0).sum())} drone, {int((data.label == 1).sum())} bird) in {sim_s:.0f} s")
-    result = train_pointnet(
-        data, epochs=epochs, seed=seed, alpha_features=alpha_features, init_state=init_state,
-        progress=lambda e, n, loss: typer.echo(f"epoch {e}/{n}: loss {loss:.4f}"),
-    )
-    meta = dict(result.meta, train_seed=seed, train_scenes=scenes, train_seconds=round(result.seconds, 1), simulate_seconds=round(sim_s, 1))
-    path = save_weights(Path(out) / "pointnet.safetensors", result.model.state_dict(), meta)
-    typer.echo(f"wrote {path} (trained in {result.seconds:.0f} s)")
+        torch.set_num_threads(threads)
+    train_to_folder(out, scenes=scenes, targets=targets, epochs=epochs, seed=seed, device=device,
+                    widths=layer_widths, hidden=hidden, alpha_features=alpha_features, init=init, log=typer.echo,
+                    progress=partial(progress, description="simulating training scenes"))
 
 
 def _table(results: dict):
@@ -72,13 +75,27 @@ def _table(results: dict):
     table.add_column("band")
     for m in models:
         table.add_column(m, justify="right")
+    table.add_column("scored", justify="right")  # samples in the accuracy
+    table.add_column("unknown", justify="right")  # below unknown_below_points: left out of accuracy
     rows = [("frames", k) for k in ("1", "3", "5", "10")] + [("range", b) for b in ("<50", "50-100", "100-200", ">200")]
     rows += [("speed", b) for b in ("static", "0-5", "5-10", "10-20")]
     fmt = lambda v: "-" if v is None else f"{100 * v:.2f}"  # noqa: E731
+    detail = results["nn"]["detail"]
     for group, band in rows:
-        table.add_row(f"{group} {band}", *[fmt(results[m][group].get(band)) for m in models])
-    table.add_row("all", *[fmt(results[m]["overall"]) for m in models])
+        cell = detail[group].get(band, {})
+        table.add_row(f"{group} {band}", *[fmt(results[m][group].get(band)) for m in models],
+                      str(cell.get("samples", 0)), str(cell.get("unknown", 0)))
+    table.add_row("all", *[fmt(results[m]["overall"]) for m in models], "", "")
     Console().print(table)
+    by = results["nn"]["range_by_frames"]
+    grid = Table(title="NN accuracy [%] by frames x range band")
+    grid.add_column("frames")
+    for band in ("<50", "50-100", "100-200", ">200"):
+        grid.add_column(band, justify="right")
+    for k in ("1", "3", "5", "10"):
+        if k in by:
+            grid.add_row(k, *[fmt(by[k].get(b)) for b in ("<50", "50-100", "100-200", ">200")])
+    Console().print(grid)
 
 
 def eval_classifier(
@@ -146,25 +163,11 @@ def _downsampling_cost(clf, seed, scenes, targets, segment, plain: dict) -> dict
     from liswarm.recognition.evaluate import band_report
 
     try:
-        from liswarm.config import DownsampleConfig
-        from liswarm.stages.downsample import VoxelDownsampler
+        from liswarm.recognition.dataset import VoxelDownsample
+
+        downsample = VoxelDownsample(device="cpu")
     except ImportError as exc:
         return {"note": f"liswarm.stages.downsample not available ({exc})"}
-    down = VoxelDownsampler(DownsampleConfig(), device="cpu")
-
-    def downsample(frame):
-        import warp as wp
-        from scipy.spatial import cKDTree
-
-        from liswarm.frame import Frame
-
-        arr = lambda a, dt: wp.array(a, dtype=dt, device="cpu")  # noqa: E731
-        res = down.run(arr(frame.points, wp.vec3), arr(frame.reflectivity, wp.float32), arr(frame.offset_s, wp.float32), frame.point_count)
-        pts = res.points.numpy().reshape(-1, 3)
-        # a voxel keeps the truth id of its nearest input point (evaluation glue only)
-        _, near = cKDTree(frame.points).query(pts) if len(pts) else (None, np.zeros(0, np.int64))
-        return Frame(pts.astype(np.float32), res.reflectivity.numpy().astype(np.float32), res.offset_s.numpy().astype(np.float32),
-                     time_s=frame.time_s, index=frame.index, truth=frame.truth[near].astype(np.int32))
 
     test = _dataset(seed, scenes, targets, "simulating downsampled test scenes", segment=segment, downsample=downsample)
     known = test.samples.point_total >= clf.unknown_below_points

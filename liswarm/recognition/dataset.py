@@ -15,11 +15,12 @@ import numpy as np
 
 from liswarm.recognition.samples import ClusterSamples
 
-__all__ = ["Dataset", "FRAME_COUNTS", "build_dataset", "draw_targets"]
+__all__ = ["Dataset", "FRAME_COUNTS", "VoxelDownsample", "build_dataset", "draw_targets"]
 
 FRAME_COUNTS = (1, 3, 5, 10)
 DRONE_SPAN_M = (0.25, 0.6)
 BIRD_SPAN_M = (0.2, 1.5)
+MIN_RANGE_M = 3.0  # no path comes closer to the sensor than this
 
 
 @dataclass
@@ -68,11 +69,19 @@ def _in_view(sensor, p: np.ndarray, half_angle: float) -> bool:
     return float(d @ axis) / max(np.linalg.norm(d), 1e-9) > np.cos(half_angle)
 
 
+def _closest(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> float:
+    """Distance from ``p`` to the segment a-b [m]."""
+    ab = b - a
+    t = float(np.clip((p - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0))
+    return float(np.linalg.norm(a + t * ab - p))
+
+
 def draw_targets(rng: np.random.Generator, sensor, count: int, *, seconds: float, ranges=(5.0, 300.0), speeds=(0.0, 20.0)):
     """``count`` random `TargetSpec`s that stay in the field of view for ``seconds``.
 
     Directions are spread over the field of view so targets rarely occlude each other; a
-    velocity that would leave the view is redrawn, falling back to one along the line of sight.
+    velocity that would leave the view is redrawn, falling back to one along the line of sight
+    that keeps the target at ``mid``'s range or farther (never through the sensor).
     """
     from liswarm.sim import TargetSpec
 
@@ -91,19 +100,49 @@ def draw_targets(rng: np.random.Generator, sensor, count: int, *, seconds: float
         mid = origin + r * (R @ local)
         speed = 0.0 if rng.random() < 0.15 else rng.uniform(*speeds)
         los = (mid - origin) / np.linalg.norm(mid - origin)
-        v = los * speed * rng.choice([-1.0, 1.0])
+        sign = rng.choice([-1.0, 1.0])
+        v, start = None, None
         for _ in range(20):
             d = rng.normal(size=3)
             d[2] *= 0.3  # mostly horizontal flight
             cand = d / np.linalg.norm(d) * speed
-            if _in_view(sensor, mid - cand * seconds / 2, half) and _in_view(sensor, mid + cand * seconds / 2, half):
-                v = cand
+            a, b = mid - cand * seconds / 2, mid + cand * seconds / 2
+            if _in_view(sensor, a, half) and _in_view(sensor, b, half) and _closest(a, b, origin) >= MIN_RANGE_M:
+                v, start = cand, a
                 break
-        start = mid - v * seconds / 2
-        if np.linalg.norm(start - origin) < 3.0:  # never start inside the sensor
-            v, start = -v, mid + v * seconds / 2
+        if v is None:
+            # along the line of sight, on the far side of ``mid``: a path centred on it would run
+            # through the sensor head when the target is near and fast
+            v = los * speed * sign
+            start = mid if sign > 0 else mid - v * seconds
         out.append(TargetSpec(kind=kind, span_m=float(span), position=tuple(start), velocity=tuple(v)))
     return out
+
+
+class VoxelDownsample:
+    """Frame -> Frame through the pipeline's distance-aware voxel downsampler (`VoxelDownsampler`),
+    each kept point carrying the truth id of its nearest input point (data glue, not a stage)."""
+
+    def __init__(self, config=None, *, device="cpu"):
+        from liswarm.config import DownsampleConfig
+        from liswarm.stages.downsample import VoxelDownsampler
+
+        self.device = device
+        self.downsampler = VoxelDownsampler(config or DownsampleConfig(), device=device)
+
+    def __call__(self, frame):
+        import warp as wp
+        from scipy.spatial import cKDTree
+
+        from liswarm.frame import Frame
+
+        arr = lambda a, dt: wp.array(a, dtype=dt, device=self.device)  # noqa: E731
+        res = self.downsampler.run(arr(frame.points, wp.vec3), arr(frame.reflectivity, wp.float32),
+                                   arr(frame.offset_s, wp.float32), frame.point_count)
+        pts = res.points.numpy().reshape(-1, 3)
+        near = cKDTree(frame.points).query(pts)[1] if len(pts) else np.zeros(0, np.int64)
+        return Frame(pts.astype(np.float32), res.reflectivity.numpy().astype(np.float32), res.offset_s.numpy().astype(np.float32),
+                     time_s=frame.time_s, index=frame.index, truth=frame.truth[near].astype(np.int32))
 
 
 def _frame_clusters(frame, segment: str, eps: float):
@@ -141,6 +180,7 @@ def build_dataset(
     ranges=(5.0, 300.0),
     speeds=(0.0, 20.0),
     downsample=None,
+    device="cpu",
     progress=None,
 ) -> Dataset:
     """Simulates ``scenes`` scenes and returns every object's samples at every frame count.
@@ -150,7 +190,8 @@ def build_dataset(
     Args:
         seed: seed of the scenes (training and evaluation use different seeds).
         scenes: number of scenes.
-        downsample: optional callable Frame -> Frame (e.g. distance-aware voxel downsampling).
+        downsample: optional callable Frame -> Frame (e.g. `VoxelDownsample`).
+        device: Warp device of the ray caster and the accumulator ("cpu", "cuda:0").
         progress: optional wrapper of the scene loop, e.g. `liswarm.progress.progress`.
     """
     from liswarm.config import AccumulateConfig
@@ -162,14 +203,15 @@ def build_dataset(
     parts, labels, speeds_out, spans, scene_ids, wanted = [], [], [], [], [], []
     for s in (range(scenes) if progress is None else progress(range(scenes), total=scenes)):
         targets = draw_targets(rng, sensor, targets_per_scene, seconds=seconds, ranges=ranges, speeds=speeds)
-        sim = simulate_targets(targets, seconds=seconds, sensor=sensor, seed=int(rng.integers(2**31)), clutter=False)
+        sim = simulate_targets(targets, seconds=seconds, sensor=sensor, seed=int(rng.integers(2**31)), clutter=False,
+                               device=device)
         kinds = np.array([1 if t.kind == "bird" else 0 for t in targets])
         spd = np.array([np.linalg.norm(t.velocity) for t in targets], np.float32)
         span = np.array([t.span_m for t in targets], np.float32)
         accs = {
             k: Accumulator(
                 AccumulateConfig(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation, sample_points=sample_points),
-                device="cpu",
+                device=device,
             )
             for k in frame_counts
         }

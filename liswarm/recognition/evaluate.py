@@ -35,7 +35,8 @@ def band_report(pred: np.ndarray, data, known: np.ndarray) -> dict:
     """Scores overall and per band; ``pred`` [S] class index, ``known`` [S] bool (not "unknown").
 
     Returns ``{"overall": acc, "frames": {k: acc}, "range": {band: acc}, "speed": {band: acc},
-    "range_by_frames": {k: {band: acc}}, "detail": {group: {band: score dict + unknown}}}``.
+    "range_by_frames": {k: {band: acc}}, "detail": {group: {band: score dict + unknown}}}``
+    (``detail["range_by_frames"][k][band]`` likewise).
     """
     truth = data.label
     rng_m = data.samples.range_m
@@ -53,8 +54,12 @@ def band_report(pred: np.ndarray, data, known: np.ndarray) -> dict:
             s["unknown"] = int((sel & ~known).sum())
             out[group][band] = s["accuracy"]
             out["detail"][group][band] = s
-    out["range_by_frames"] = {
-        k: {b: score(pred[fsel & rsel & known], truth[fsel & rsel & known])["accuracy"] for b, rsel in groups["range"].items()}
-        for k, fsel in groups["frames"].items()
-    }
+    out["range_by_frames"], out["detail"]["range_by_frames"] = {}, {}
+    for k, fsel in groups["frames"].items():
+        out["range_by_frames"][k], out["detail"]["range_by_frames"][k] = {}, {}
+        for b, rsel in groups["range"].items():
+            s = score(pred[fsel & rsel & known], truth[fsel & rsel & known])
+            s["unknown"] = int((fsel & rsel & ~known).sum())
+            out["range_by_frames"][k][b] = s["accuracy"]
+            out["detail"]["range_by_frames"][k][b] = s
     return out

@@ -1,14 +1,35 @@
-"""Training of the PointNet classifier on a `Dataset` (CPU-sized: a few minutes on 2 cores)."""
+"""Training of the PointNet classifier on a `Dataset`, on the CPU or a GPU.
+
+The whole set is prepared once on the training device (view rotation, masks, descriptors with and
+without reflectivity); an epoch then only indexes it (~130k samples an epoch in about 45 s on one
+busy CPU core with the default widths), so a GPU is bound by the simulation.
+
+Headless (numpy, scipy, torch, warp, trimesh, scikit-learn; no typer / rich)::
+
+    python -m liswarm.recognition.train --out DIR --device cuda:0 --scenes 600 --epochs 40
+"""
 
 from __future__ import annotations
 
+import argparse
 import math
+import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["TrainResult", "batch_inputs", "train_pointnet"]
+__all__ = ["TrainResult", "batch_inputs", "main", "train_pointnet", "train_to_folder"]
+
+TRAIN_SEED = 0
+# CPU-sized defaults (one busy core: 4-11 min of simulation, 8-12 min of training); on a GPU more
+# scenes and the paper-sized widths 64,128,256 fit the same time
+DEFAULT_SCENES = 240
+DEFAULT_TARGETS = 24
+DEFAULT_EPOCHS = 10
+DEFAULT_WIDTHS = (32, 64, 128)
+DEFAULT_HIDDEN = 64
 
 
 @dataclass
@@ -21,16 +42,17 @@ class TrainResult:
     seconds: float = 0.0
 
 
-def batch_inputs(samples, index, *, refl_drop=None, alpha=None, device="cpu"):
+def batch_inputs(samples, index, *, refl_drop=None, alpha=None, device="cpu", names=None):
     """(points [B,4,n], mask [B,n], descriptors [B,D]) for rows ``index`` of ``samples``.
 
     Args:
         refl_drop: optional bool [B]: drop these rows' reflectivity (as a format without it).
         alpha: optional normalised alpha-shape features [S, F] to append.
+        names: descriptor names (default `DESCRIPTOR_NAMES`).
     """
     import torch
 
-    from liswarm.recognition.model import global_descriptors, prepare_points
+    from liswarm.recognition.model import DESCRIPTOR_NAMES, global_descriptors, prepare_points
 
     pts = torch.as_tensor(samples.numpy_points()[index], device=device)
     if refl_drop is not None and refl_drop.any():
@@ -38,36 +60,71 @@ def batch_inputs(samples, index, *, refl_drop=None, alpha=None, device="cpu"):
         pts[torch.as_tensor(refl_drop, device=device), :, 3] = float("nan")
     tab = lambda a: torch.as_tensor(np.ascontiguousarray(np.asarray(a)[index]), device=device)  # noqa: E731
     x, mask, has = prepare_points(pts, tab(samples.centroid), tab(samples.counts))
-    speed = np.linalg.norm(samples.velocity, axis=1).astype(np.float32)
-    d = global_descriptors(x, mask, has, tab(samples.point_total), tab(samples.range_m), tab(samples.frames), tab(speed))
+    d = global_descriptors(x, mask, has, tab(samples.point_total), tab(samples.range_m), tab(samples.frames),
+                           tab(samples.velocity), tab(samples.centroid), names=names or DESCRIPTOR_NAMES)
     if alpha is not None:
         d = torch.cat([d, tab(alpha)], dim=1)
     return x, mask, d
 
 
+class _Prepared:
+    """Network inputs of the training rows, on the training device, with and without reflectivity."""
+
+    def __init__(self, samples, rows, alpha, device, names, chunk=8192):
+        import torch
+
+        xs, masks, with_refl, without = [], [], [], []
+        for a in range(0, len(rows), chunk):
+            idx = rows[a : a + chunk]
+            x, mask, d = batch_inputs(samples, idx, alpha=alpha, device=device, names=names)
+            _, _, d0 = batch_inputs(samples, idx, refl_drop=np.ones(len(idx), bool), alpha=alpha, device=device, names=names)
+            xs.append(x)
+            masks.append(mask)
+            with_refl.append(d)
+            without.append(d0)
+        self.x, self.mask = torch.cat(xs), torch.cat(masks)
+        self.desc, self.desc_no_refl = torch.cat(with_refl), torch.cat(without)
+
+    def batch(self, pos, drop, mirror):
+        """Inputs of positions ``pos`` (torch long, into the training rows); ``drop`` / ``mirror``
+        bool [B]: no reflectivity / mirrored across the line of sight (descriptors do not change)."""
+        import torch
+
+        x = self.x[pos].clone()
+        x[:, 3] = torch.where(drop[:, None], torch.zeros_like(x[:, 3]), x[:, 3])
+        x[:, 1] = torch.where(mirror[:, None], -x[:, 1], x[:, 1])
+        d = torch.where(drop[:, None], self.desc_no_refl[pos], self.desc[pos])
+        return x, self.mask[pos], d
+
+
 def train_pointnet(
     data,
     *,
-    epochs: int = 30,
+    epochs: int = DEFAULT_EPOCHS,
     batch_size: int = 256,
     lr: float = 2e-3,
     seed: int = 0,
-    widths=(32, 64, 128),
-    hidden: int = 64,
+    widths=DEFAULT_WIDTHS,
+    hidden: int = DEFAULT_HIDDEN,
+    mean_pool: bool = True,
+    descriptor_names=None,
     refl_drop_fraction: float = 0.2,
     alpha_features: bool = False,
     alpha_radius_m: float = 0.3,
     unknown_below_points: int = 3,
     max_steps: int | None = None,
     init_state: dict | None = None,
+    device="cpu",
     progress=None,
 ) -> TrainResult:
     """Trains PointNet (no T-Net) on ``data`` (a `Dataset`); reflectivity is dropped on a fraction
     of the samples each epoch so the network also works on formats without intensity.
 
     Args:
+        descriptor_names: fused descriptors (default `DESCRIPTOR_NAMES`).
         max_steps: stop after this many optimiser steps (tests).
         init_state: start from these weights (a state_dict of the same architecture).
+        device: torch device of the training ("cpu", "cuda:0").
         progress: optional callable(epoch, epochs, loss).
     """
     import torch
@@ -75,8 +132,11 @@ def train_pointnet(
     from liswarm.recognition.classifier import CLASSES
     from liswarm.recognition.model import DESCRIPTOR_NAMES, PointNetClassifier
 
+    device = torch.device(device)
+    names = tuple(descriptor_names or DESCRIPTOR_NAMES)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
+    gen = torch.Generator(device=device).manual_seed(seed)
     start = time.perf_counter()
     alpha, meta_alpha = None, {}
     if alpha_features:
@@ -88,52 +148,54 @@ def train_pointnet(
         meta_alpha = {"alpha_mean": mean.tolist(), "alpha_std": std.tolist(), "alpha_names": list(FEATURE_NAMES)}
     keep = data.samples.point_total >= unknown_below_points  # below it the label is "unknown" anyway
     rows = np.flatnonzero(keep)
-    descriptor_count = len(DESCRIPTOR_NAMES) + (alpha.shape[1] if alpha is not None else 0)
-    model = PointNetClassifier(widths=widths, descriptor_count=descriptor_count, hidden=hidden, class_count=len(CLASSES))
+    prepared = _Prepared(data.samples, rows, alpha, device, names)
+    labels = torch.as_tensor(data.label[rows], device=device)
+    descriptor_count = len(names) + (alpha.shape[1] if alpha is not None else 0)
+    model = PointNetClassifier(widths=widths, descriptor_count=descriptor_count, hidden=hidden,
+                               class_count=len(CLASSES), mean_pool=mean_pool).to(device)
     if init_state is not None:
         model.load_state_dict(init_state)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     steps_per_epoch = max(1, math.ceil(len(rows) / batch_size))
     total_steps = epochs * steps_per_epoch if max_steps is None else max_steps
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(total_steps, 1), pct_start=0.15)
-    labels = torch.as_tensor(data.label)
     losses, step = [], 0
     model.train()
     for epoch in range(epochs):
-        perm = rng.permutation(rows)
-        epoch_loss, seen = 0.0, 0
+        perm = torch.randperm(len(rows), generator=gen, device=device)
+        epoch_loss = torch.zeros((), device=device)
+        seen = 0
         for a in range(0, len(perm), batch_size):
-            idx = np.sort(perm[a : a + batch_size])
-            if len(idx) < 2:  # batch norm needs two rows
+            pos = perm[a : a + batch_size]
+            if len(pos) < 2:  # batch norm needs two rows
                 continue
-            drop = rng.random(len(idx)) < refl_drop_fraction
-            x, mask, d = batch_inputs(data.samples, idx, refl_drop=drop, alpha=alpha)
-            if rng.random() < 0.5:  # mirror across the line of sight: same object, other side
-                x = x.clone()
-                x[:, 1] = -x[:, 1]
-            loss = torch.nn.functional.cross_entropy(model(x, mask, d), labels[idx], label_smoothing=0.02)
+            drop = torch.rand(len(pos), generator=gen, device=device) < refl_drop_fraction
+            mirror = torch.rand(len(pos), generator=gen, device=device) < 0.5  # same object, other side
+            x, mask, d = prepared.batch(pos, drop, mirror)
+            loss = torch.nn.functional.cross_entropy(model(x, mask, d), labels[pos], label_smoothing=0.02)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             sched.step()
-            epoch_loss += float(loss.detach()) * len(idx)
-            seen += len(idx)
+            epoch_loss += loss.detach() * len(pos)
+            seen += len(pos)
             step += 1
             if max_steps is not None and step >= max_steps:
                 break
-        losses.append(epoch_loss / max(seen, 1))
+        losses.append(float(epoch_loss) / max(seen, 1))
         if progress is not None:
             progress(epoch + 1, epochs, losses[-1])
         if max_steps is not None and step >= max_steps:
             break
-    _recalibrate_batchnorm(model, data.samples, rows, alpha, batch_size, refl_drop_fraction, rng)
-    model.eval()
+    _recalibrate_batchnorm(model, prepared, batch_size, refl_drop_fraction, gen)
+    model.eval().cpu()
     meta = {
         "classes": list(CLASSES),
         "widths": list(widths),
         "hidden": hidden,
+        "mean_pool": bool(mean_pool),
         "descriptor_count": descriptor_count,
-        "descriptor_names": list(DESCRIPTOR_NAMES),
+        "descriptor_names": list(names),
         "alpha_features": bool(alpha_features),
         "alpha_radius_m": alpha_radius_m,
         "unknown_below_points": unknown_below_points,
@@ -146,7 +208,7 @@ def train_pointnet(
     return TrainResult(model, meta, losses, time.perf_counter() - start)
 
 
-def _recalibrate_batchnorm(model, samples, rows, alpha, batch_size, refl_drop_fraction, rng, *, max_batches=64):
+def _recalibrate_batchnorm(model, prepared, batch_size, refl_drop_fraction, gen, *, max_batches=64):
     """Recomputes the batch-norm statistics of the final weights on the training rows.
 
     The running averages lag the weights (momentum 0.1); a short run is far off in eval mode.
@@ -158,13 +220,109 @@ def _recalibrate_batchnorm(model, samples, rows, alpha, batch_size, refl_drop_fr
         m.reset_running_stats()
         m.momentum = None  # cumulative average over the batches below
     model.train()
-    perm = rng.permutation(rows)
+    dev = prepared.x.device
+    perm = torch.randperm(len(prepared.x), generator=gen, device=dev)
     with torch.no_grad():
         for b, a in enumerate(range(0, len(perm), batch_size)):
-            idx = np.sort(perm[a : a + batch_size])
-            if b >= max_batches or len(idx) < 2:
+            pos = perm[a : a + batch_size]
+            if b >= max_batches or len(pos) < 2:
                 break
-            x, mask, d = batch_inputs(samples, idx, refl_drop=rng.random(len(idx)) < refl_drop_fraction, alpha=alpha)
-            model(x, mask, d)
+            drop = torch.rand(len(pos), generator=gen, device=dev) < refl_drop_fraction
+            model(*prepared.batch(pos, drop, torch.zeros_like(drop)))
     for m in norms:
         m.momentum = 0.1
+
+
+def train_to_folder(
+    out,
+    *,
+    scenes: int = DEFAULT_SCENES,
+    targets: int = DEFAULT_TARGETS,
+    epochs: int = DEFAULT_EPOCHS,
+    seed: int = TRAIN_SEED,
+    device: str = "cpu",
+    widths=DEFAULT_WIDTHS,
+    hidden: int = DEFAULT_HIDDEN,
+    alpha_features: bool = False,
+    init=None,
+    log=print,
+    progress=None,
+) -> Path:
+    """Simulates the training scenes, trains and writes ``out/pointnet.safetensors`` + ``.json``.
+
+    The simulation (Warp) runs on ``device`` too. Needs no CLI libraries: `main` and
+    `liswarm train` both call this.
+
+    Args:
+        out: folder of the weights.
+        scenes, targets: simulated scenes and targets per scene (see `build_dataset`).
+        epochs: training epochs.
+        seed: seed of the scenes and of the network (never the evaluation seed).
+        device: "cpu" or "cuda:0".
+        init: start from this weights file (fine-tuning; same architecture).
+        log: callable(str) for the progress lines.
+        progress: optional wrapper of the scene loop (a progress bar).
+
+    Returns:
+        The path of the weights file.
+    """
+    from liswarm.errors import InputError
+    from liswarm.recognition.dataset import build_dataset
+    from liswarm.recognition.weights_io import load_weights, save_weights
+
+    if scenes < 1 or epochs < 1 or targets < 1:
+        raise InputError(f"train: scenes, targets and epochs must be >= 1, got {scenes}, {targets}, {epochs}")
+    init_state = load_weights(init)[0] if init is not None else None
+    t0 = time.perf_counter()
+    data = build_dataset(seed, scenes, targets_per_scene=targets, device=device, progress=progress)
+    sim_s = time.perf_counter() - t0
+    log(f"{len(data)} samples ({int((data.label == 0).sum())} drone, {int((data.label == 1).sum())} bird) "
+        f"from {scenes} scenes in {sim_s:.0f} s")
+    result = train_pointnet(
+        data, epochs=epochs, seed=seed, widths=tuple(widths), hidden=hidden, alpha_features=alpha_features,
+        init_state=init_state, device=device, progress=lambda e, n, loss: log(f"epoch {e}/{n}: loss {loss:.4f}"),
+    )
+    meta = dict(result.meta, train_seed=seed, train_scenes=scenes, train_targets_per_scene=targets,
+                train_seconds=round(result.seconds, 1), simulate_seconds=round(sim_s, 1), train_device=str(device))
+    path = save_weights(Path(out) / "pointnet.safetensors", result.model.state_dict(), meta)
+    log(f"wrote {path} (simulated in {sim_s:.0f} s, trained in {result.seconds:.0f} s)")
+    return path
+
+
+def main(argv=None) -> int:
+    """``python -m liswarm.recognition.train``: `train_to_folder` from the command line."""
+    p = argparse.ArgumentParser(prog="python -m liswarm.recognition.train", description=train_to_folder.__doc__.splitlines()[0])
+    p.add_argument("--out", required=True, type=Path, help="folder for pointnet.safetensors + pointnet.json")
+    p.add_argument("--scenes", type=int, default=DEFAULT_SCENES, help="simulated scenes (1.5 s each)")
+    p.add_argument("--targets", type=int, default=DEFAULT_TARGETS, help="targets per scene")
+    p.add_argument("--epochs", type=int, default=DEFAULT_EPOCHS)
+    p.add_argument("--seed", type=int, default=TRAIN_SEED, help="seed of the scenes and the network")
+    p.add_argument("--device", default="cpu", help="cpu or cuda:0 (simulation and training)")
+    p.add_argument("--widths", default=",".join(map(str, DEFAULT_WIDTHS)), help="Conv1D widths, e.g. 64,128,256")
+    p.add_argument("--hidden", type=int, default=DEFAULT_HIDDEN, help="width of the MLP head")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (0 = torch's default; 1 is fastest on a busy CPU)")
+    p.add_argument("--init", type=Path, default=None, help="start from these weights")
+    args = p.parse_args(argv)
+    from liswarm.errors import InputError
+
+    if args.threads > 0:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    try:
+        widths = tuple(int(w) for w in args.widths.split(","))
+    except ValueError:
+        print(f"error: --widths: expected comma-separated integers, got {args.widths!r}", file=sys.stderr)
+        return 2
+    try:
+        train_to_folder(args.out, scenes=args.scenes, targets=args.targets, epochs=args.epochs, seed=args.seed,
+                        device=args.device, widths=widths, hidden=args.hidden, init=args.init,
+                        log=lambda s: print(s, flush=True))
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

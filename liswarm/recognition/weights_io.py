@@ -24,15 +24,46 @@ def meta_path(path: Path) -> Path:
 
 def save_weights(path, state_dict: dict, meta: dict) -> Path:
     """Writes ``path`` (.safetensors) and its .json meta beside it; returns the weights path."""
-    from safetensors.torch import save_file
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().cpu().contiguous() for k, v in state_dict.items()}
-    save_file(tensors, str(path), metadata={"format": FORMAT, "version": str(VERSION)})
+    file_meta = {"format": FORMAT, "version": str(VERSION)}
+    try:
+        from safetensors.torch import save_file
+    except ImportError:  # a training box without safetensors: the format is simple enough to write
+        _write_safetensors(path, tensors, file_meta)
+    else:
+        save_file(tensors, str(path), metadata=file_meta)
     meta = dict(meta, format=FORMAT, version=VERSION)
     meta_path(path).write_text(json.dumps(meta, indent=1, sort_keys=True))
     return path
+
+
+_DTYPES = {"float32": "F32", "float64": "F64", "float16": "F16", "bfloat16": "BF16", "int64": "I64", "int32": "I32"}
+
+
+def _write_safetensors(path: Path, tensors: dict, metadata: dict):
+    """A safetensors file (8-byte header length, JSON header, raw little-endian data) without the
+    safetensors package; the package reads it back."""
+    import torch
+
+    header, blobs, offset = {"__metadata__": metadata}, [], 0
+    for name in sorted(tensors):
+        t = tensors[name]
+        dtype = _DTYPES.get(str(t.dtype).removeprefix("torch."))
+        if dtype is None:
+            raise InputError(f"{path}: cannot write tensor {name!r} of dtype {t.dtype}")
+        blob = t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b""
+        header[name] = {"dtype": dtype, "shape": list(t.shape), "data_offsets": [offset, offset + len(blob)]}
+        blobs.append(blob)
+        offset += len(blob)
+    text = json.dumps(header, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 8)  # the data starts 8-byte aligned
+    with Path(path).open("wb") as fh:
+        fh.write(len(text).to_bytes(8, "little"))
+        fh.write(text)
+        for blob in blobs:
+            fh.write(blob)
 
 
 def load_weights(path) -> tuple[dict, dict]:
