@@ -124,30 +124,48 @@ class TrackConfig:
 
 @dataclass
 class FaultConfig:
-    """Fault events: fall, drift, freeze, vanish, split."""
+    """Fault events: fall, drift, freeze, vanish, split.
 
-    fall_speed_mps: float = 4.0  # downward speed (beyond the plan's, when given) that alone is a fall
-    fall_accel_mps2: float = 5.0  # or: a downward acceleration (vs. steady motion / plan) of at least this …
+    With a show plan every test reads detections (never the filter's coasting predictions)
+    against the planned slot of the drone a track follows; without a plan, against the track's
+    own motion and its neighbours'.
+    """
+
+    # with a plan: which detections are evidence
+    plan_gate_sigma: float = 6.0  # a detection within this many noise_m of a planned slot is on it
+    plan_tie_hits: int = 2  # consecutive detections on one slot tie a track to that planned drone …
+    plan_tie_s: float = 0.3  # … spanning at least this long (a drone crossing another's slot does not stay)
+    evidence_window_s: float = 3.0  # off-plan detections are weighed over this past window
+    fall_detections: int = 2  # detections off the plan that must fit a fall (one onset, g) …
+    fall_tolerance_mps: float = 1.0  # … within plan_gate_sigma·noise_m (across: + this·(time since onset)) [m]
+    freeze_detections: int = 2  # … that must sit where the slot was at one onset, while it moved on
+    drift_detections: int = 3  # … that must fit a steady drift away from the slot
+    drift_max_speed_mps: float = 3.0  # fastest drift fitted (faster is a jump to another object)
+    # without a plan (and the speed test of a fall)
+    fall_speed_mps: float = 4.0  # downward speed that alone is a fall
+    fall_accel_mps2: float = 5.0  # or: a downward acceleration (vs. steady motion) of at least this …
     fall_sigma: float = 5.5  # … fitted to the raw detections at this many standard errors …
     fall_min_speed_mps: float = 1.0  # … while sinking at least this fast
     fall_window_s: float = 0.5  # onsets searched in the last fall_window_s
-    drift_m: float = 3.0  # off the plan (or, without plan, moved this much more than its neighbours)
+    drift_m: float = 3.0  # this far off its slot for sustain_frames detections (no plan: beyond its neighbours)
     drift_window_s: float = 3.0  # without plan: moved drift_m more than its neighbours in this time
-    drift_speed_mps: float = 0.6  # with plan: moving off the plan this fast …
-    drift_early_m: float = 0.6  # … and already this far off counts before drift_m is reached
-    drift_reclaim_m: float = 0.0  # with plan: a track this close to another planned slot is re-tied to it (0: off)
+    drift_reclaim_m: float = 0.0  # with plan: a detection this close to another slot is that drone (0: off)
     freeze_s: float = 3.0  # without plan: stopped this long while neighbours move (or after moving)
     freeze_stop_mps: float = 0.3  # "stopped"
     freeze_move_mps: float = 1.0  # "moving" (plan or neighbours)
-    freeze_ratio: float = 0.4  # with plan: own speed below this fraction of the plan's …
-    freeze_lag_m: float = 0.3  # … and this far behind its slot
-    vanish_frames: int = 8  # missed this many frames while its neighbours are seen
+    freeze_lag_m: float = 0.6  # with plan: the slot moved at least this far from the frozen drone
+    vanish_frames: int = 8  # missed this many frames while its neighbours are seen (0: no vanish events)
     vanish_miss_probability: float = 0.0  # … and (1 - own hit rate)^misses below this (0: off; sparse returns: 1e-3)
-    vanish_shadow_m: float = 0.0  # … and no track within this of its line of sight, nearer the sensor (0: off)
+    vanish_shadow_m: float = 0.0  # … and no track (slot) this close to its line of sight, nearer (0: off)
+    vanish_neighbour_m: float = 2.5  # with plan: slots this close on the image (at its range) are neighbours …
+    vanish_seen_share: float = 0.8  # … of which this share must have been seen since it went silent
     split_radius_m: float = 1.5  # a track born this close to a confirmed one may be a part of it
     split_min_separation_m: float = 0.6  # … and is one once it moved this far from it
     split_window_s: float = 1.5  # … within this time of its birth
-    sustain_frames: int = 2  # a condition must hold this many consecutive frames
+    split_drop_m: float = 8.0  # with plan: a falling part is followed until it is this far below its drone …
+    split_detections: int = 2  # … and needs this many detections
+    sustain_frames: int = 2  # a condition must hold this many consecutive frames (detections, with a plan)
+    settle_hits: int = 3  # without plan: a track needs this many detections before its motion is judged
     noise_m: float = 0.15  # position noise of one detection [m] (keep = track.measurement_noise_m)
     neighbour_radius_m: float = 6.0
 

@@ -140,8 +140,7 @@ def run_pipeline(
         "input": source.description,
         "frames": frames,
         "points": int(points),
-        "drones": int(len(np.unique(hyps[labels == "drone", 1]))) if len(hyps) else 0,
-        "birds": int(len(np.unique(hyps[labels == "bird", 1]))) if len(hyps) else 0,
+        **_label_counts(hyps, labels),
         "tracks": int(len(np.unique(hyps[:, 1]))) if len(hyps) else 0,
         "faults": len(fault_events),
         "fault_kinds": {k: sum(e.kind == k for e in fault_events) for k in sorted({e.kind for e in fault_events})},
@@ -190,6 +189,16 @@ def _json_default(value):
     if isinstance(value, (np.ndarray, tuple)):
         return list(value)
     return str(value)
+
+
+def _label_counts(hyps: np.ndarray, labels: np.ndarray) -> dict:
+    """Drone and bird tracks, each track counted once by its majority label over its frames (as
+    the offline table decides; a track whose vote changes is not counted as both)."""
+    if not len(hyps):
+        return {"drones": 0, "birds": 0}
+    _, inv = np.unique(hyps[:, 1], return_inverse=True)
+    bird_share = np.bincount(inv, weights=(np.asarray(labels).astype(str) == "bird").astype(float)) / np.bincount(inv)
+    return {"drones": int(np.sum(bird_share <= 0.5)), "birds": int(np.sum(bird_share > 0.5))}
 
 
 def _offline_tracks(tracker) -> dict:

@@ -145,3 +145,116 @@ def test_table_and_plain_track_lists(clean_show):
 def test_bad_plan_raises_input_error():
     with pytest.raises(InputError, match="plan"):
         FaultDetector(plan=object())
+
+
+# ------------------------------------------------ sparse returns (the show preset), with a plan
+# a far show returns a point per drone only every few frames: 70 % missed detections
+SPARSE = dict(seconds=12.0, hold_s=2.0, miss_rate=0.7, noise_m=0.07)
+
+
+def _sparse_events(show):
+    from liswarm.config import load_config
+
+    cfg = load_config("show")
+    tracker, detector, events = Tracker(cfg.track), FaultDetector(cfg.faults, plan=show.plan), []
+    for t, det in zip(show.times, show.detections):
+        events += detector.update(tracker.update(det, t), t)
+    return events
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_sparse_fault_free_show_raises_nothing(seed):
+    assert _sparse_events(make_show(40, seed=seed, **SPARSE)) == []
+
+
+@pytest.mark.parametrize(
+    "fault, kinds, latency",
+    [
+        (InjectedFault(5.0, FAST, "fall"), {"fall"}, 1.0),
+        (InjectedFault(4.0, FAST, "freeze"), {"freeze", "drift"}, 1.5),
+        (InjectedFault(5.0, 7, "drift", rate=1.0, direction=(0.0, 1.0, 0.0)), {"drift"}, 3.0),
+        (InjectedFault(5.0, 12, "propeller"), {"split", "fall", "drift"}, 2.0),
+    ],
+    ids=["fall", "freeze", "drift", "propeller"],
+)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_sparse_fault_is_reported_once_from_detections(fault, kinds, latency, seed):
+    show = make_show(40, faults=[fault], seed=seed, **SPARSE)
+    events = _sparse_events(show)
+    assert len(events) == 1, events
+    assert events[0].kind in kinds and 0.0 <= events[0].time_s - fault.time_s <= latency
+    assert f"plan drone {fault.drone}" in events[0].detail
+
+
+class _Row:
+    """A static plan: a row of 3 slots, 1.85 m apart, 180 m from the sensor."""
+
+    slots = np.array([[180.0, 0.0, 40.0], [180.0, 1.85, 40.0], [180.0, 3.7, 40.0]])
+
+    def positions(self, t):
+        return self.slots.copy()
+
+
+def _frames(rows):
+    """Plain Track lists from (track id, position, hit) rows."""
+    from liswarm.tracking import Track
+
+    return [Track(int(i), "confirmed", np.asarray(p, float), np.zeros(3), "drone", 1.0, 1, 20, 0 if hit else 1, 20,
+                  np.asarray(p, float) if hit else np.full(3, np.nan)) for i, p, hit in rows]
+
+
+def _row_events(extra):
+    """Three drones seen on their slots for 2 s, then the middle one no longer on its slot and
+    ``extra(k)`` rows added at frames k >= 20."""
+    cfg = FaultConfig(noise_m=0.07, drift_reclaim_m=0.8)
+    detector, events = FaultDetector(cfg, plan=_Row()), []
+    slots = _Row.slots
+    for k in range(40):
+        rows = [(0, slots[0], True), (1, slots[1], k < 20), (2, slots[2], True)] + (extra(k) if k >= 20 else [])
+        events += detector.update(_frames(rows), 0.1 * k)
+    return events
+
+
+def test_a_fall_seen_only_in_new_tracks_is_reported_for_its_drone():
+    # the middle drone falls from t = 1.95 s; each of its detections (every third frame) starts
+    # a new track (100 + k), as a drone falling at g outruns its own
+    def falling(k):
+        dt = 0.1 * k - 1.95
+        return [(100 + k, _Row.slots[1] - [0.0, 0.0, 0.5 * 9.81 * dt * dt], True)] if k % 3 == 0 else []
+
+    events = _row_events(falling)
+    assert [e.kind for e in events] == ["fall"] and "plan drone 1" in events[0].detail
+    assert events[0].time_s <= 2.8
+
+
+def test_something_hovering_below_the_show_is_no_fall_and_no_part():
+    # a bird (or a pole top) 3 m under the row, seen every third frame, hardly moving
+    events = _row_events(lambda k: [(100 + k, _Row.slots[1] + [0.0, 0.1 * (k % 2), -3.0], True)] if k % 3 == 0 else [])
+    assert events == []
+
+
+def test_vanish_frames_zero_turns_vanish_off():
+    fault = InjectedFault(5.0, 20, "vanish")
+    show = make_show(40, faults=[fault], **SHOW)
+    assert any(e.kind == "vanish" for e in _events(show))
+    assert _events(show, config=FaultConfig(vanish_frames=0)) == []
+
+
+def test_match_faults_reports_late_faults_where_the_drone_is_then():
+    from liswarm.eval.faults import match_faults
+
+    injected = [{"time_s": 10.0, "kind": "drift", "x": 0.0, "y": 0.0, "z": 50.0},
+                {"time_s": 20.0, "kind": "propeller", "x": 0.0, "y": 30.0, "z": 50.0}]
+    # the drift reported 2 s late, 8 m on (its formation moved), the propeller as its drone sinks
+    detected = [{"time_s": 12.0, "kind": "drift", "x": 8.0, "y": 0.0, "z": 50.0, "track_id": 1},
+                {"time_s": 21.0, "kind": "drift", "x": 0.0, "y": 30.0, "z": 49.5, "track_id": 2}]
+
+    def locate(i, t):  # the drift drone moves at 4 m/s with its formation
+        return np.array([[4.0 * (t - 10.0), 0.0, 50.0]]) if i == 0 else np.array([[0.0, 30.0, 50.0]])
+
+    strict = match_faults(injected, detected)
+    assert strict["matched"] == 0 and strict["false_alarms"] == 2
+    late = match_faults(injected, detected, late_s=10.0, locate=locate)
+    assert late["late"] == 2 and late["false_alarms"] == 0
+    assert late["reported_s"] == pytest.approx([2.0, 1.0])
+    assert match_faults(injected, detected, late_s=10.0)["late"] == 1  # without locate: 8 m from the start

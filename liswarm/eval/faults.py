@@ -13,36 +13,47 @@ COMPATIBLE = {
     "fall": ("fall",),
     "drift": ("drift",),
     "freeze": ("freeze", "drift"),  # a frozen drone is also off its moving plan
-    "propeller": ("split", "fall"),  # the falling part: a new track, which falls
+    # the falling part (a new track, which falls), or the three-rotor drone itself sinking off its plan
+    "propeller": ("split", "fall", "drift"),
     "vanish": ("vanish",),
 }
 
 
 def match_faults(injected, detected, *, window_s: float = 0.5, radius_m: float = 5.0, early_s: float = 0.2,
-                 follow_s: float = 5.0) -> dict:
+                 follow_s: float = 5.0, late_s: float | None = None, locate=None) -> dict:
     """One-to-one matching of detected events to injected faults (optimal, by latency).
 
     A detected event can report an injected fault when its kind is compatible (`COMPATIBLE`),
     it was raised between ``early_s`` before and ``window_s`` after the fault started, and it lies
-    within ``radius_m`` of where the fault started. Detected events that are not matched but
-    concern a track that has a matched event (a fall followed by a vanish), or lie within
-    2·``radius_m`` of a reported fault up to ``follow_s`` after it (a propeller's falling part),
-    are follow-ups, not false alarms.
+    within ``radius_m`` of where the fault started (with ``locate``: or of where the faulty object
+    was when the event was raised). Detected events that are not matched but concern a track
+    that has a matched event (a fall followed by a vanish), or lie within 2·``radius_m`` of a
+    reported fault up to ``follow_s`` after it (a propeller's falling part), are follow-ups, not
+    false alarms.
+
+    With ``late_s``, an injected fault not reported within ``window_s`` is *reported late* by its
+    first compatible, nearby event up to ``late_s`` after its start; that event (and its
+    follow-ups) is no false alarm either.
 
     Args:
         injected: events with ``time_s, kind, x, y, z`` (objects or mappings; liswarm.sim's
             FaultEvent or rows of its faults.csv).
         detected: events with ``time_s, kind, x, y, z, track_id`` (`liswarm.tracking.FaultEvent`).
         window_s: latest report after the fault start [s].
-        radius_m: largest distance between the fault's start and the report [m].
+        radius_m: largest distance between the fault and the report [m].
         early_s: earliest report before the start (clock and filter slack) [s].
         follow_s: how long after a reported fault its consequences are not false alarms [s].
+        late_s: latest late report after the fault start [s] (None: no late reports).
+        locate: optional ``locate(injected_index, time_s) -> positions [k, 3]`` of the faulty
+            object(s) (a drone and its debris) at a time, e.g. from a simulation's truth; the
+            distance test then follows the faulty drone instead of its start position.
 
     Returns:
         dict: ``injected``, ``detected``, ``matched`` (counts), ``latency_s`` (list, per match),
         ``false_alarms`` (count), ``missed`` (count), ``by_kind`` ({kind: [injected, matched]}),
         ``pairs`` (list of (injected index, detected index, latency_s)), ``unmatched_detected``
-        (indices of false alarms).
+        (indices of false alarms); with ``late_s`` also ``late`` (count), ``late_pairs`` and
+        ``reported_s`` (per injected fault: latency of its first report, strict or late, or None).
     """
     from scipy.optimize import linear_sum_assignment
 
@@ -52,29 +63,47 @@ def match_faults(injected, detected, *, window_s: float = 0.5, radius_m: float =
         if row["kind"] not in COMPATIBLE:
             raise InputError(f"match_faults: injected[{row['index']}] has unknown kind {row['kind']!r} "
                              f"(valid: {', '.join(COMPATIBLE)})")
+
+    def near(i: int, b: dict) -> bool:
+        if np.linalg.norm(inj[i]["xyz"] - b["xyz"]) <= radius_m or locate is None:
+            return np.linalg.norm(inj[i]["xyz"] - b["xyz"]) <= radius_m
+        where = np.asarray(locate(i, b["time_s"]), np.float64).reshape(-1, 3)
+        return bool((np.linalg.norm(where - b["xyz"], axis=1) <= radius_m).any())
+
+    def candidate(i: int, b: dict, latest: float) -> bool:
+        latency = b["time_s"] - inj[i]["time_s"]
+        return b["kind"] in COMPATIBLE[inj[i]["kind"]] and -early_s <= latency <= latest and near(i, b)
+
     big = 1e9
     cost = np.full((len(inj), len(det)), big)
     for i, a in enumerate(inj):
         for j, b in enumerate(det):
-            latency = b["time_s"] - a["time_s"]
-            near = np.linalg.norm(a["xyz"] - b["xyz"]) <= radius_m
-            if b["kind"] in COMPATIBLE[a["kind"]] and -early_s <= latency <= window_s and near:
-                cost[i, j] = abs(latency)
+            if candidate(i, b, window_s):
+                cost[i, j] = abs(b["time_s"] - a["time_s"])
     pairs = []
     if cost.size:
         rows, cols = linear_sum_assignment(cost)
         pairs = [(int(i), int(j), float(det[j]["time_s"] - inj[i]["time_s"])) for i, j in zip(rows, cols)
                  if cost[i, j] < big]
-    matched_det = {j for _, j, _ in pairs}
+    late_pairs = []
+    if late_s is not None:
+        taken = {j for _, j, _ in pairs}
+        for i in sorted(set(range(len(inj))) - {i for i, _, _ in pairs}):
+            late = [j for j, b in enumerate(det) if j not in taken and candidate(i, b, late_s)]
+            if late:
+                j = min(late, key=lambda j: det[j]["time_s"])
+                taken.add(j)
+                late_pairs.append((i, j, float(det[j]["time_s"] - inj[i]["time_s"])))
+    matched_det = {j for _, j, _ in pairs + late_pairs}
     matched_tracks = {det[j]["track_id"] for j in matched_det}
-    found = [inj[i] for i, _, _ in pairs]
+    found = [(inj[i], det[j]) for i, j, _ in pairs + late_pairs]
 
     def follow_up(b) -> bool:
-        # the same track again (a fall, then a vanish), or near a reported fault soon after it
-        # (the falling part of a propeller fault, tracked on its own)
+        # the same track again (a fall, then a vanish), or near a reported fault soon after its
+        # report (the falling part of a propeller fault, tracked on its own)
         return b["track_id"] in matched_tracks or any(
-            0.0 <= b["time_s"] - a["time_s"] <= follow_s and np.linalg.norm(b["xyz"] - a["xyz"]) <= 2 * radius_m
-            for a in found)
+            0.0 <= b["time_s"] - r["time_s"] <= follow_s and np.linalg.norm(b["xyz"] - r["xyz"]) <= 2 * radius_m
+            for _, r in found)
 
     false = [j for j, b in enumerate(det) if j not in matched_det and not follow_up(b)]
     by_kind: dict[str, list[int]] = {}
@@ -82,7 +111,7 @@ def match_faults(injected, detected, *, window_s: float = 0.5, radius_m: float =
         by_kind.setdefault(a["kind"], [0, 0])[0] += 1
     for i, _, _ in pairs:
         by_kind[inj[i]["kind"]][1] += 1
-    return {
+    out = {
         "injected": len(inj),
         "detected": len(det),
         "matched": len(pairs),
@@ -93,6 +122,11 @@ def match_faults(injected, detected, *, window_s: float = 0.5, radius_m: float =
         "pairs": pairs,
         "unmatched_detected": false,
     }
+    if late_s is not None:
+        first = {i: lat for i, _, lat in pairs + late_pairs}
+        out.update(late=len(late_pairs), late_pairs=late_pairs,
+                   reported_s=[first.get(i) for i in range(len(inj))])
+    return out
 
 
 def _row(event, index: int, which: str) -> dict:
