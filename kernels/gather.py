@@ -1,6 +1,5 @@
-"""Temporal accumulation kernels (device code only): association of clusters with the previous
-frames' predicted clusters, and the gather of per-cluster accumulated points into a padded
-[C, n, 4] network input."""
+"""The gather of per-cluster accumulated points into the padded [C, n, 4] network input (device
+code only; the rest of temporal accumulation is kernels/accumulate.py)."""
 
 import warp as wp
 
@@ -102,31 +101,3 @@ def gather_cluster_rows(
             base += seg_count[s]
             s += 1
         _write_slot(points, offsets, seg_shift, sample_centre, sample_velocity, c, j, s, seg_start[s] + v - base, out)
-
-
-@wp.kernel
-def match_nearest_predicted(
-    grid: wp.uint64,  # HashGrid over `candidates_f32`, cell width >= radius
-    candidates: wp.array(dtype=wp.vec3d),  # [P] predicted positions of the open past clusters [m]
-    queries: wp.array(dtype=wp.vec3d),  # [Q] centroids still without a predecessor [m]
-    queries_f32: wp.array(dtype=wp.vec3),  # [Q] the same in float32, for the grid lookup
-    radius: float,  # grid lookup radius: the gate plus a float32 rounding margin [m]
-    gate2: wp.float64,  # squared gate: a match is strictly nearer [m²]
-    # outputs
-    match_out: wp.array(dtype=wp.int32),  # [Q] index of the nearest candidate, -1 none
-):
-    """Nearest candidate within the gate, exact in float64 (the grid only proposes
-    candidates); equal distances go to the lower index, so the answer is order-free."""
-    i = wp.tid()
-    q = queries[i]
-    best = int(-1)
-    best_d2 = gate2
-    query = wp.hash_grid_query(grid, queries_f32[i], radius)
-    j = int(0)
-    while wp.hash_grid_query_next(query, j):
-        d = candidates[j] - q
-        d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-        if d2 < best_d2 or (d2 == best_d2 and best >= 0 and j < best):
-            best = j
-            best_d2 = d2
-    match_out[i] = best
