@@ -46,9 +46,13 @@ def _stage_stats(samples: dict[str, list[float]]) -> dict:
     }
 
 
-def _reported_tracks(tracks) -> list:
-    """Tracks that go to tracks.csv: confirmed ones, hit this frame or coasting ("lost")."""
-    return [t for t in tracks if t.state in ("confirmed", "lost")]
+def _reported_tracks(arrays: dict) -> dict:
+    """The rows of a frame's track arrays (`Tracker.step`) that go to tracks.csv: confirmed
+    tracks, hit this frame or coasting ("lost")."""
+    if not arrays:
+        return {}
+    keep = np.isin(arrays["state"], ("confirmed", "lost"))
+    return {name: column[keep] for name, column in arrays.items()}
 
 
 def run_pipeline(
@@ -108,16 +112,15 @@ def run_pipeline(
                     size_x=d.size[:, 0], size_y=d.size[:, 1], size_z=d.size[:, 2],
                     points=d.points, label=d.label, score=d.score,
                 )
-            shown = _reported_tracks(result.tracks)
-            if shown:
-                pos = np.array([t.position for t in shown], np.float64)
-                vel = np.array([t.velocity for t in shown], np.float64)
-                ids = np.array([t.track_id for t in shown])
-                labels = np.array([t.label for t in shown], dtype=object)
+            # the tracker's arrays as they are: no per-track objects on the way to the CSV
+            shown = _reported_tracks(result.track_arrays)
+            if shown and len(shown["track_id"]):
+                pos, vel, ids = shown["position"], shown["velocity"], shown["track_id"]
+                labels = shown["label"].astype(object)
                 trk_csv.append(
                     time_s=result.time_s, frame=index, track_id=ids,
                     x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2],
-                    label=labels, score=np.array([t.score for t in shown]), points=np.array([t.points for t in shown]),
+                    label=labels, score=shown["score"], points=shown["points"],
                 )
                 hyp_rows.append(np.column_stack([np.full(len(ids), index), ids, pos]))
                 hyp_labels.append(labels)
