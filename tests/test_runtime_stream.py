@@ -11,7 +11,7 @@ import pytest
 from liswarm.config import Config
 from liswarm.errors import InputError
 from liswarm.frame import Frame
-from liswarm.runtime import GraphCache, PinnedRing, StreamedRunner, is_capturable
+from liswarm.runtime import PinnedRing, StreamedRunner
 
 
 def _frames(sizes, *, seed=0):

@@ -135,7 +135,6 @@ def train_pointnet(
     device = torch.device(device)
     names = tuple(descriptor_names or DESCRIPTOR_NAMES)
     torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)
     gen = torch.Generator(device=device).manual_seed(seed)
     start = time.perf_counter()
     alpha, meta_alpha = None, {}

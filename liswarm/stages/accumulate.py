@@ -237,7 +237,7 @@ class Accumulator:
     def _upload_ages(self, cur: _Frame) -> dict:
         """Per-age tables of this frame (age 0 = the current frame, a = the frame a back), uploaded
         in two copies; returns views on the device and the host ages."""
-        wp, n = self._wp, self.depth + 1
+        n = self.depth + 1
         past = self._history[::-1]  # age 1, 2, ...
         frames = [cur, *past]
         ints = np.zeros(2 * n, np.int32)
