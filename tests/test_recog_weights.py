@@ -145,3 +145,27 @@ def test_shared_layers_run_as_the_conv1d_they_store(rng):
     model = PointNetClassifier(widths=(16, 32), hidden=16, mean_pool=True).eval()
     x = torch.randn(5, 4, 64)
     torch.testing.assert_close(model._shared_points(x), model.shared(x).transpose(1, 2), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("mean_pool", [False, True])
+def test_folded_network_gives_the_module_logits(rng, mean_pool):
+    # the classifier runs a batch-norm-folded copy; it must agree with the trained module in eval
+    # mode, on clusters with padding rows, with none valid, and with every row valid
+    from liswarm.recognition.model import FoldedPointNet
+
+    torch.manual_seed(1)
+    model = PointNetClassifier(widths=(16, 32, 24), hidden=16, descriptor_count=5, mean_pool=mean_pool)
+    for m in model.modules():  # non-trivial running statistics, as after training
+        if isinstance(m, torch.nn.BatchNorm1d):
+            m.running_mean.uniform_(-1, 1)
+            m.running_var.uniform_(0.5, 2)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.5, 0.5)
+    model.eval()
+    x, d = torch.randn(7, 4, 64), torch.randn(7, 5)
+    mask = torch.arange(64)[None, :] < torch.tensor([64, 1, 10, 0, 33, 64, 2])[:, None]
+    folded = FoldedPointNet(model)
+    with torch.no_grad():
+        torch.testing.assert_close(folded(x, mask, d), model(x, mask, d), rtol=1e-4, atol=1e-4)
+        full = torch.ones_like(mask)
+        torch.testing.assert_close(folded(x, full, d, all_valid=True), model(x, full, d), rtol=1e-4, atol=1e-4)

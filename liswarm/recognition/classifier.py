@@ -10,6 +10,9 @@ __all__ = ["CLASSES", "Classifier"]
 
 CLASSES = ("drone", "bird")
 UNKNOWN = "unknown"
+# point rows (clusters x samples) from which torch's CPU thread pool pays off: below, one thread
+# (see `_cpu_threads`); 500 clusters x 64 points ran 35 ms on one thread, 20 ms on two (2-core CPU)
+PARALLEL_ROWS = 16384
 
 
 def _torch_device(device, samples=None):
@@ -45,6 +48,9 @@ class Classifier:
         self.meta = meta
         self.device = _torch_device(device)
         self.model.to(self.device)
+        from liswarm.recognition.model import FoldedPointNet
+
+        self.network = FoldedPointNet(self.model).to(self.device)  # what logits() runs
         self.unknown_below_points = int(meta.get("unknown_below_points", 3))
         self.alpha_features = bool(meta.get("alpha_features", False))
         self.descriptor_names = _descriptor_names(meta)
@@ -109,7 +115,8 @@ class Classifier:
                                        names=self.descriptor_names)
                 if self.alpha_features:
                     d = torch.cat([d, tab(alpha[b])], dim=1)
-                out.append(self.model(x, mask, d))
+                full = bool((np.asarray(samples.counts[b]) >= x.shape[2]).all())  # host counts: no device sync
+                out.append(self.network(x, mask, d, all_valid=full))
         return torch.cat(out) if out else torch.zeros((0, len(CLASSES)), device=dev)
 
     def _alpha(self, samples) -> np.ndarray:
@@ -134,7 +141,8 @@ class Classifier:
 
         if len(samples) == 0:
             return np.zeros(0, dtype="<U7"), np.zeros(0, np.float32)
-        with _cpu_threads(torch, 1 if self.device.type == "cpu" else None):
+        rows = len(samples) * int(samples.points.shape[1])
+        with _cpu_threads(torch, 1 if self.device.type == "cpu" and rows < PARALLEL_ROWS else None):
             prob = torch.softmax(self.logits(samples), dim=1)
         score, idx = prob.max(dim=1)
         score, idx = score.float().cpu().numpy(), idx.cpu().numpy()
@@ -148,9 +156,9 @@ class Classifier:
 class _cpu_threads:
     """Runs a block with torch limited to ``count`` intra-op threads (None: unchanged).
 
-    A frame's batch is small (a few hundred clusters x 64 points): on the CPU, torch's thread
-    pool spends more time waking and spinning than computing, measured 17-30x slower with 2
-    threads than with 1 on a busy 2-core machine (conv1d 4->32 on 110 clusters: 25 ms vs 0.7 ms).
+    A small batch (a hundred clusters x 64 points): on the CPU, torch's thread pool spends more
+    time waking and spinning than computing, measured 17-30x slower with 2 threads than with 1
+    on a busy 2-core machine (conv1d 4->32 on 110 clusters: 25 ms vs 0.7 ms).
     """
 
     def __init__(self, torch, count):
