@@ -168,14 +168,21 @@ def fill_candidates(
     position: wp.array(dtype=wp.int32),  # [total] exclusive scan of open_flags
     centroid: wp.array(dtype=wp.vec3d),  # table
     velocity: wp.array(dtype=wp.vec3d),  # table
+    chain_age: wp.array(dtype=wp.int32),  # table x depth: step 1 < NO_STEP when it had a predecessor
     ages: int,
     cluster_capacity: int,
+    depth: int,
     time_s: wp.float64,  # the current frame's time [s]
+    gate_m: wp.float64,  # gate one frame on, velocity known [m]
+    growth_known_mps: wp.float64,  # the gate's growth with time, velocity known [m/s]
+    growth_unknown_mps: wp.float64,  # and without a velocity estimate (a first sighting) [m/s]
+    gate_max_m: wp.float64,
     # outputs
     cand_out: wp.array(dtype=wp.vec3d),  # [P] predicted position [m]
     cand_f32_out: wp.array(dtype=wp.vec3),  # [P] the same in float32 (hash grid)
     cand_age_out: wp.array(dtype=wp.int32),  # [P] frames back
     cand_idx_out: wp.array(dtype=wp.int32),  # [P] cluster index in that frame
+    cand_gate2_out: wp.array(dtype=wp.float64),  # [P] squared gate of this candidate [m²]
 ):
     t = wp.tid()
     if open_flags[t] == 0:
@@ -192,6 +199,13 @@ def fill_candidates(
     cand_f32_out[k] = wp.vec3(wp.float32(p[0]), wp.float32(p[1]), wp.float32(p[2]))
     cand_age_out[k] = a
     cand_idx_out[k] = j
+    # the prediction's error grows with the time since the candidate was seen: slowly with a
+    # velocity estimate, by up to the fastest target's speed for a first sighting
+    growth = growth_unknown_mps
+    if chain_age[r * depth + 1] < NO_STEP:
+        growth = growth_known_mps
+    g = wp.min(gate_m + growth * (time_s - age_time[a]), gate_max_m)
+    cand_gate2_out[k] = g * g
 
 
 @wp.kernel
@@ -213,19 +227,19 @@ def match_predecessors(
     cand_idx: wp.array(dtype=wp.int32),  # [P]
     centroid: wp.array(dtype=wp.vec3d),  # table
     row_base: int,  # the current frame's slot * cluster_capacity
-    radius: float,  # grid lookup radius: the gate plus a float32 rounding margin [m]
-    gate2: wp.float64,  # squared gate: a match is strictly nearer [m²]
+    cand_gate2: wp.array(dtype=wp.float64),  # [P] squared gate: a match is strictly nearer [m²]
+    radius: float,  # grid lookup radius: the largest gate plus a float32 rounding margin [m]
     # outputs
     parent_out: wp.array(dtype=wp.int32),  # [K] predecessor's index in its frame, -1 none
     parent_age_out: wp.array(dtype=wp.int32),  # [K] frames back to it (0 none)
 ):
-    """The youngest frame with a predicted cluster within the gate wins, then the nearest
+    """The youngest frame with a predicted cluster within its gate wins, then the nearest
     (exact float64; the grid only proposes), then the lower index: order-free."""
     c = wp.tid()
     q = centroid[row_base + c]
     best_age = int(1 << 30)
     best_idx = int(-1)
-    best_d2 = gate2
+    best_d2 = wp.float64(0.0)
     query = wp.hash_grid_query(grid, wp.vec3(wp.float32(q[0]), wp.float32(q[1]), wp.float32(q[2])), radius)
     k = int(0)
     while wp.hash_grid_query_next(query, k):
@@ -233,7 +247,7 @@ def match_predecessors(
         d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
         a = cand_age[k]
         j = cand_idx[k]
-        if d2 < gate2 and (a < best_age or (a == best_age and (d2 < best_d2 or (d2 == best_d2 and j < best_idx)))):
+        if d2 < cand_gate2[k] and (a < best_age or (a == best_age and (d2 < best_d2 or (d2 == best_d2 and j < best_idx)))):
             best_age = a
             best_idx = j
             best_d2 = d2

@@ -80,7 +80,14 @@ class AccumulateConfig:
     range_edges_m: tuple[float, ...] = (50.0, 100.0, 150.0)
     frames: tuple[int, ...] = (1, 3, 5, 10)  # one more than edges: near → far
     motion_compensation: bool = True  # shift older points by the cluster's estimated velocity
-    gate_m: float = 2.0  # a cluster continues the previous frame's nearest one within this [m]
+    # a cluster continues the nearest velocity-predicted cluster of the last frames within a gate
+    # that grows with the time since that cluster was seen: slowly when its velocity is known, by
+    # up to a target's top speed for a first sighting (a fixed 2 m gate broke the chains of fast
+    # and of far, intermittently seen targets: 24 % of 10-frame samples at 50-200 m lost frames)
+    gate_m: float = 2.0  # one frame on, velocity known [m]
+    gate_growth_mps: float = 2.0  # growth with time, velocity known [m/s]
+    gate_unknown_speed_mps: float = 20.0  # growth with time, no velocity yet [m/s]
+    gate_max_m: float = 6.0
     sample_points: int = 64  # points per cluster in the padded [C, n, 4] output
 
 

@@ -300,7 +300,7 @@ def test_simulated_show_frames_identical_through_both_paths(device):
     from liswarm.sim import ScenarioConfig, simulate
     from liswarm.stages.detect import Detector
 
-    frames = list(simulate(ScenarioConfig(drones=16, birds=2, seconds=0.5, seed=3), device="cpu").frames())
+    frames = list(simulate(ScenarioConfig(drones=16, birds=2, seconds=0.5, seed=3), device=device).frames())
     plain, det = Detector(Config(), capacity=1024, device=device), Detector(Config(), capacity=1024, device=device)
     graphs = {}
     for frame in frames:

@@ -88,6 +88,33 @@ def test_association_gate_and_noise(device, rng):
     assert out.frames.tolist() == [1] and out.point_total.tolist() == [4]
 
 
+def _linked_frames(device, track, cfg=None):
+    """frames used by the last cluster of a one-cluster sequence [(time, centre)]."""
+    acc = Accumulator(cfg or AccumulateConfig(range_edges_m=(), frames=(10,)), device=device)
+    for t, centre in track:
+        pts = np.asarray([centre], np.float32)
+        out = acc.update((pts, np.zeros(1, np.float32), np.zeros(1, np.int32)), t)
+    return int(out.frames[0])
+
+
+@pytest.mark.parametrize(
+    ("track", "frames"),
+    [
+        # first sighting: the gate grows by 20 m/s x 0.1 s, so a fast target 3.5 m on still links
+        ([(0.0, (80, 0, 5)), (0.1, (80, 3.5, 5))], 2),
+        ([(0.0, (80, 0, 5)), (0.1, (80, 4.5, 5))], 1),
+        # ... up to 6 m, however long it went unseen
+        ([(0.0, (80, 0, 5)), (0.5, (80, 5.5, 5))], 2),
+        ([(0.0, (80, 0, 5)), (0.5, (80, 6.5, 5))], 1),
+        # with a velocity (10 m/s along y), 0.3 s unseen: the gate is 2 + 2 x 0.3 = 2.6 m from the prediction
+        ([(0.0, (80, 0, 5)), (0.1, (80, 1, 5)), (0.2, (80, 2, 5)), (0.5, (80, 5 + 2.4, 5))], 4),
+        ([(0.0, (80, 0, 5)), (0.1, (80, 1, 5)), (0.2, (80, 2, 5)), (0.5, (80, 5 + 2.8, 5))], 1),
+    ],
+)
+def test_association_gate_grows_with_time_unseen(device, track, frames):
+    assert _linked_frames(device, track) == frames
+
+
 def test_bad_input(device):
     with pytest.raises(InputError, match="accumulate.frames"):
         Accumulator(AccumulateConfig(frames=(1, 3)), device=device)
@@ -127,6 +154,12 @@ def test_motion_compensation_within_a_frame(device):
     assert spreads[True] < 0.1
 
 
+def _gate(cfg, known, dt):
+    """The association gate of a candidate seen ``dt`` seconds ago (AccumulateConfig's rule)."""
+    growth = cfg.gate_growth_mps if known else cfg.gate_unknown_speed_mps
+    return min(cfg.gate_m + growth * dt, cfg.gate_max_m)
+
+
 class _ReferenceAccumulator:
     """Straightforward per-cluster version of the accumulator's rules (loops, brute force)."""
 
@@ -149,7 +182,8 @@ class _ReferenceAccumulator:
                 if parent[c] is None and open_:
                     pred = np.array([past["cen"][i] + past["vel"][i] * (t - past["t"]) for i in open_])
                     d = np.linalg.norm(pred - cen[c], axis=1)
-                    if d.min() < cfg.gate_m:
+                    d[d >= [_gate(cfg, past["known"][i], t - past["t"]) for i in open_]] = np.inf
+                    if np.isfinite(d.min()):
                         parent[c] = (age, open_[int(d.argmin())])
                         hits.append(open_[int(d.argmin())])
             for i in hits:
@@ -167,6 +201,7 @@ class _ReferenceAccumulator:
                 age, i = (age + link[0], link[1]) if link else (None, None)
             return steps
 
+        cur["known"] = [len(chain(c, len(hist))) > 1 for c in range(k)]  # has a velocity estimate
         for c in range(k):
             steps = chain(c, len(hist))
             ts = np.array([hist[-1 - a]["t"] - t for a, _ in steps])
@@ -235,7 +270,7 @@ def test_association_kernel_matches_kdtree(device):
     from scipy.spatial import cKDTree
 
     rng = np.random.default_rng(4)
-    acc = Accumulator(AccumulateConfig(gate_m=1.5), device=device)
+    acc = Accumulator(AccumulateConfig(gate_m=1.5, gate_unknown_speed_mps=0.0), device=device)
     cand = np.c_[rng.uniform(0, 300, 3000), rng.uniform(-80, 80, 3000), rng.uniform(0, 60, 3000)]
     queries = np.r_[cand[:2000] + rng.normal(0, 0.8, (2000, 3)), rng.uniform(-50, 350, (500, 3))]
     for t, centres in ((0.0, cand), (0.1, queries)):
@@ -299,8 +334,11 @@ class _HostAccumulator:
             pred = past["cen"][open_] + past["vel"][open_] * (t - past["t"])
             d = pred[None, :, :] - cen[todo][:, None, :]
             d2 = (d * d).sum(axis=2)
+            known = past["age"][open_, 1] < self.NO_STEP
+            gate = np.array([_gate(self.cfg, kn, t - past["t"]) for kn in known])
+            d2[d2 >= gate[None, :] ** 2] = np.inf
             j = np.argmin(d2, axis=1)
-            hit = d2[np.arange(len(todo)), j] < self.cfg.gate_m**2
+            hit = np.isfinite(d2[np.arange(len(todo)), j])
             parent[todo[hit]], page[todo[hit]] = open_[j[hit]], age
             past["child"][open_[j[hit]]] = True
         return parent, page
@@ -413,5 +451,8 @@ def test_kernels_equal_the_host_implementation(device, mc):
         same(got.centroid, want["centroid"])
         same(got.range_m, want["range_m"])
         same(got.velocity, want["velocity"])
-        same(got.numpy_points(), want["points"])
+        # the points: float32 coordinates of up to ~240 m before centring, where a fused
+        # multiply-add moves the result by an ulp there (1.5e-5 m)
+        close = np.testing.assert_array_equal if exact else (lambda a, b: np.testing.assert_allclose(a, b, atol=1e-4))
+        close(got.numpy_points(), want["points"])
     assert max(want["frames"]) > 3  # the scene really accumulated

@@ -66,10 +66,10 @@ class _DetectPipeline:
         return frame.index, detection.clusters.cluster_count, detection.clusters.centroid.copy(), self.seen
 
 
-def _simulation(drones=16, seconds=0.8, seed=3):
+def _simulation(device, drones=16, seconds=0.8, seed=3):
     from liswarm.sim import ScenarioConfig, simulate
 
-    return simulate(ScenarioConfig(drones=drones, birds=2, seconds=seconds, seed=seed), device="cpu")
+    return simulate(ScenarioConfig(drones=drones, birds=2, seconds=seconds, seed=seed), device=device)
 
 
 def _assert_same_result(a, b):
@@ -86,11 +86,11 @@ def _assert_same_result(a, b):
     assert (a.points_in, a.points_clustered) == (b.points_in, b.points_clustered)
 
 
-def test_streamed_equals_step_on_simulated_show():
+def test_streamed_equals_step_on_simulated_show(device):
     from liswarm.pipeline import SwarmPipeline
 
-    frames = list(_simulation().frames())
-    plain = SwarmPipeline(Config(), device="cpu")
+    frames = list(_simulation(device).frames())
+    plain = SwarmPipeline(Config(), device=device)
     plain.detector = rec_plain = _Recorder(plain.detector)
     expected = [plain.step(f) for f in frames]
 
@@ -98,11 +98,11 @@ def test_streamed_equals_step_on_simulated_show():
     rendered = []
 
     def lazy():
-        for frame in _simulation().frames():
+        for frame in _simulation(device).frames():
             rendered.append(frame)
             yield frame
 
-    streamed = SwarmPipeline(Config(), device="cpu")
+    streamed = SwarmPipeline(Config(), device=device)
     streamed.detector = rec_streamed = _Recorder(streamed.detector)
     runner = StreamedRunner(streamed, ring_size=2)
     got = list(runner.run(lazy()))
@@ -131,7 +131,7 @@ class _PlainOnly:
 
 
 @pytest.mark.parametrize("path", ["captured", "plain"])
-def test_frames_in_order_none_dropped_with_growth_and_slow_source(path):
+def test_frames_in_order_none_dropped_with_growth_and_slow_source(device, path):
     sizes = [300, 4000, 150, 9000, 9000, 20, 12000, 500]  # slots and detector buffers must grow
 
     def slow(frames):
@@ -140,9 +140,9 @@ def test_frames_in_order_none_dropped_with_growth_and_slow_source(path):
             yield f
 
     frames = _frames(sizes)
-    plain = _DetectPipeline()
+    plain = _DetectPipeline(device)
     expected = [plain.step(f) for f in frames]
-    pipeline = _DetectPipeline()
+    pipeline = _DetectPipeline(device)
     if path == "plain":
         pipeline.detector = _PlainOnly(pipeline.detector)
     runner = StreamedRunner(pipeline, ring_size=2, capacity=256)
@@ -165,35 +165,35 @@ class _SlowReader(_DetectPipeline):
         return frame.index, np.array(detection.points, copy=True), np.array(detection.labels, copy=True)
 
 
-def test_host_stage_reading_late_sees_its_own_frame():
+def test_host_stage_reading_late_sees_its_own_frame(device):
     frames = _frames([3000, 2500, 3500, 2000, 3000], seed=7)
-    plain = _SlowReader()
+    plain = _SlowReader(device)
     expected = [plain.step(f) for f in frames]
-    got = list(StreamedRunner(_SlowReader()).run(frames))
+    got = list(StreamedRunner(_SlowReader(device)).run(frames))
     for (ia, pa, la), (ib, pb, lb) in zip(expected, got):
         assert ia == ib
         np.testing.assert_array_equal(pa, pb)
         np.testing.assert_array_equal(la, lb)
 
 
-def test_ring_of_three_and_rerun_reuses_slots():
+def test_ring_of_three_and_rerun_reuses_slots(device):
     frames = _frames([400] * 7, seed=5)
-    runner = StreamedRunner(_DetectPipeline(), ring_size=3)
+    runner = StreamedRunner(_DetectPipeline(device), ring_size=3)
     first = [g[1] for g in runner.run(frames[:3])]
     second = [g[1] for g in runner.run(frames[3:])]
-    plain = _DetectPipeline()
+    plain = _DetectPipeline(device)
     assert first + second == [plain.step(f)[1] for f in frames]
     assert runner.ring.free_count == 3
 
 
-def test_source_error_is_raised_not_hung():
+def test_source_error_is_raised_not_hung(device):
     frames = _frames([200] * 5)
 
     def broken():
         yield from frames[:3]
         raise ValueError("reader: frame 3 is corrupt")
 
-    runner = StreamedRunner(_DetectPipeline(), timeout_s=30)
+    runner = StreamedRunner(_DetectPipeline(device), timeout_s=30)
     seen = []
     t0 = time.perf_counter()
     with pytest.raises(ValueError, match="frame 3 is corrupt"):
@@ -203,16 +203,16 @@ def test_source_error_is_raised_not_hung():
     assert time.perf_counter() - t0 < 20
 
 
-def test_source_item_that_is_not_a_frame_raises_input_error():
-    runner = StreamedRunner(_DetectPipeline(), timeout_s=30)
+def test_source_item_that_is_not_a_frame_raises_input_error(device):
+    runner = StreamedRunner(_DetectPipeline(device), timeout_s=30)
     with pytest.raises(InputError, match="expected liswarm.Frame"):
         list(runner.run([_frames([50])[0], "not a frame"]))
 
 
-def test_stage_error_on_the_device_thread_is_raised():
+def test_stage_error_on_the_device_thread_is_raised(device):
     class Failing(_DetectPipeline):
         def __init__(self):
-            super().__init__()
+            super().__init__(device)
             inner = self.detector
 
             class Boom:
@@ -230,7 +230,7 @@ def test_stage_error_on_the_device_thread_is_raised():
         list(runner.run(_frames([100] * 4)))
 
 
-def test_consumer_stopping_early_stops_threads():
+def test_consumer_stopping_early_stops_threads(device):
     def endless():
         i = 0
         rng = np.random.default_rng(0)
@@ -239,7 +239,7 @@ def test_consumer_stopping_early_stops_threads():
             i += 1
 
     before = {t.ident for t in threading.enumerate()}
-    runner = StreamedRunner(_DetectPipeline(), timeout_s=30)
+    runner = StreamedRunner(_DetectPipeline(device), timeout_s=30)
     gen = runner.run(endless())
     got = [next(gen)[0] for _ in range(4)]
     gen.close()

@@ -3,7 +3,8 @@
 Far objects return few points, so each current cluster is recognised on the points of its
 predecessors in the last 1, 3, 5 or 10 frames, the count chosen by the cluster's range
 (`AccumulateConfig.range_edges_m` / `frames`). A cluster continues the previous frame's cluster
-nearest to its velocity-predicted position within ``gate_m``; the chain of predecessors gives a
+nearest to its velocity-predicted position within a gate (``gate_m``, growing with the time since
+that cluster was seen, faster for one without a velocity yet), else an older one; the chain of predecessors gives a
 least-squares velocity, and with ``motion_compensation`` older points are shifted by
 velocity × age so a fast drone does not smear into a streak.
 
@@ -221,6 +222,7 @@ class Accumulator:
         self._open, self._open_pos = z(cand, wp.int32), z(cand, wp.int32)
         self._cand, self._cand_f32 = z(cand, wp.vec3d), z(cand, wp.vec3)
         self._cand_age, self._cand_idx = z(cand, wp.int32), z(cand, wp.int32)
+        self._cand_gate2 = z(cand, wp.float64)
         self._seg_start, self._seg_count = z(capacity * depth, wp.int32), z(capacity * depth, wp.int32)
         self._seg_shift = z(capacity * depth, wp.vec3)
         self._sample_seg, self._sample_total = z(capacity, wp.int32), z(capacity, wp.int32)
@@ -296,11 +298,15 @@ class Accumulator:
             self._parent.fill_(-1)
             self._parent_age.fill_(0)
             return
+        cfg = self.config
+        f64 = wp.float64
         wp.launch(k.fill_candidates, dim=total,
                   inputs=[ages["first"], ages["slot"], ages["time"], self._open, self._open_pos, t["centroid"],
-                          t["velocity"], ages["past"], kc, wp.float64(cur.time_s)],
-                  outputs=[self._cand, self._cand_f32, self._cand_age, self._cand_idx], device=dev)
-        gate = float(self.config.gate_m)
+                          t["velocity"], t["chain_age"], ages["past"], kc, self.depth, f64(cur.time_s),
+                          f64(cfg.gate_m), f64(cfg.gate_growth_mps), f64(cfg.gate_unknown_speed_mps), f64(cfg.gate_max_m)],
+                  outputs=[self._cand, self._cand_f32, self._cand_age, self._cand_idx, self._cand_gate2], device=dev)
+        oldest_s = cur.time_s - self._history[-ages["past"]].time_s
+        gate = min(cfg.gate_m + max(cfg.gate_growth_mps, cfg.gate_unknown_speed_mps) * oldest_s, cfg.gate_max_m)
         # float32 cells: widen the lookup by far more than the rounding of a coordinate
         radius = gate * (1.0 + 1e-4) + 1e-3
         # about eight cells per candidate: fewer alias far cells into each lookup, more cost a
@@ -311,7 +317,7 @@ class Accumulator:
         self._grid.build(self._cand_f32[:count], radius)
         wp.launch(k.match_predecessors, dim=c,
                   inputs=[self._grid.id, self._cand, self._cand_age, self._cand_idx, t["centroid"], cur.slot * kc,
-                          radius, wp.float64(gate * gate)],
+                          self._cand_gate2, radius],
                   outputs=[self._parent, self._parent_age], device=dev)
         wp.launch(k.mark_continued, dim=c, inputs=[self._parent, self._parent_age, ages["slot"], kc],
                   outputs=[t["has_child"]], device=dev)
