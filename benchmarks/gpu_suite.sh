@@ -2,7 +2,9 @@
 # The GPU run of the device tool (see ../shared/device/README.md): after Warp is staged, installs
 # the project offline, runs the kernel tests on cuda:0 and every benchmark, and leaves the JSON and
 # logs in $OUT/results.tar.gz (the device tool brings back at most 8 files).
-#   usage: bash benchmarks/gpu_suite.sh PART   (PART = tests | cluster | bench | eval; cluster = the DBSCAN and detector benchmarks only)
+#   usage: bash benchmarks/gpu_suite.sh PART   (PART = tests | cluster | bench | eval | million | train; cluster = the DBSCAN and
+#   detector benchmarks only; million = the 1M-point DBSCAN against scikit-learn on all cores; train = the classifier's
+#   training on the GPU, weights in $OUT/r/weights)
 set -uo pipefail
 part=${1:-all}
 export PYTHONPATH=/root/warp-site:/tmp/site PYTHONUNBUFFERED=1
@@ -24,6 +26,12 @@ if [[ $part == bench || $part == all ]]; then
   run sim python3 benchmarks/bench_sim.py --device cuda:0 --drones 150,500,15000 --json "$res/sim_cuda.json"
   run scale python3 benchmarks/bench_scale.py --device cuda:0 --json "$res/scale_cuda.json" --plot "$res/scale_cuda.png"
   run classify python3 benchmarks/bench_classify.py --device cuda:0 --clusters 500,15000 --json "$res/classify_cuda.json"
+fi
+if [[ $part == million ]]; then
+  run million python3 benchmarks/bench_cluster.py --device cuda:0 --drones 10000 --graph --baseline-max-points 1100000 --json "$res/cluster_1m_cuda.json"
+fi
+if [[ $part == train ]]; then
+  run train python3 -m liswarm.recognition.train --out "$res/weights" --device cuda:0 --scenes "${SCENES:-800}" --epochs "${EPOCHS:-16}" --threads 0
 fi
 if [[ $part == eval || $part == all ]]; then
   LIMIT=420 run show python3 benchmarks/eval_show.py --device cuda:0 --seconds 30 --fault-free-seconds 120 --rmse-seconds 5 --json "$res/show_cuda.json"
