@@ -99,6 +99,11 @@ class ClassifyConfig:
     weights: str = ""  # empty: the weights shipped with the package
     unknown_below_points: int = 3
     sample_points: int = 64  # points per cluster fed to the network
+    # a cluster whose predecessor's label held this many confident frames running keeps it without
+    # the network (liswarm/recognition/settled.py); 0 = classify every cluster every frame
+    settled_frames: int = 5
+    settled_score: float = 0.9  # confident: the label's probability at least this
+    settled_recheck_frames: int = 10  # a settled label is classified again every this many frames
 
 
 @dataclass

@@ -70,6 +70,9 @@ class SwarmPipeline:
             device=self.device,
             unknown_below_points=self.config.classify.unknown_below_points,
         )
+        from liswarm.recognition.settled import SettledLabels
+
+        self.settled = SettledLabels(self.config.classify, self.accumulator.depth)
         self.tracker = Tracker(self.config.track)
         self.fault_detector = FaultDetector(self.config.faults, plan=plan)
 
@@ -92,9 +95,11 @@ class SwarmPipeline:
         samples = self.accumulator.update(detection, frame.time_s)
         timings["accumulate"] = (time.perf_counter() - t0) * 1e3
 
-        # 6. classify drone / bird (unknown below a point count)
+        # 6. classify drone / bird (unknown below a point count); a cluster whose predecessor's
+        #    label has settled keeps it without the network
         t0 = time.perf_counter()
-        labels, scores = self.classifier.predict(samples)
+        parent, parent_age = self.accumulator.predecessors()
+        labels, scores = self.settled.predict(self.classifier, samples, parent, parent_age)
         timings["classify"] = (time.perf_counter() - t0) * 1e3
 
         # 7. track: each detection is filtered at its own measurement time; clusters wider than

@@ -276,7 +276,7 @@ def test_association_kernel_matches_kdtree(device):
     for t, centres in ((0.0, cand), (0.1, queries)):
         # one point per cluster: the centroid is the point (float32)
         acc.update((centres.astype(np.float32), np.zeros(len(centres), np.float32), np.arange(len(centres))), t)
-    got, age = acc._last_predecessors()
+    got, age = acc.predecessors()
     c32, q32 = cand.astype(np.float32).astype(np.float64), queries.astype(np.float32).astype(np.float64)
     dist, want = cKDTree(c32).query(q32, distance_upper_bound=1.5)
     want[~np.isfinite(dist)] = -1

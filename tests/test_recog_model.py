@@ -138,3 +138,20 @@ def test_training_targets_never_fly_through_the_sensor():
             path = np.asarray(t.position) + np.linspace(0, 1.5, 31)[:, None] * np.asarray(t.velocity)
             closest.append(np.linalg.norm(path - origin, axis=1).min())
     assert min(closest) >= MIN_RANGE_M - 1e-6
+
+
+def test_show_scenes_in_the_training_set():
+    # every second scene a small drone show: its samples are the show's drones and birds, labelled
+    # by the simulator's object kinds, at the show's range
+    from liswarm.recognition.dataset import SHOW_NEAR_M, build_dataset
+
+    data = build_dataset(7, 2, targets_per_scene=4, show_every=2, frame_counts=(1, 3))
+    show = data.scene == 1
+    assert show.sum() > 4 * (data.scene == 0).sum()  # 40 drones against 4 lone targets
+    assert set(np.unique(data.label[show])) <= {0, 1} and (data.label[show] == 0).mean() > 0.8
+    r = data.samples.range_m[show]
+    assert r.min() > SHOW_NEAR_M[0] - 30 and r.max() < SHOW_NEAR_M[1] + 40 + 30
+    assert (data.speed[show] < 20).all()
+    # lone-target scenes alone, as before
+    plain = build_dataset(7, 1, targets_per_scene=4, frame_counts=(1,))
+    assert (plain.scene == 0).all() and len(plain) > 0

@@ -12,6 +12,7 @@ from liswarm.recognition.train import (
     DEFAULT_EPOCHS,
     DEFAULT_HIDDEN,
     DEFAULT_SCENES,
+    DEFAULT_SHOW_EVERY,
     DEFAULT_TARGETS,
     DEFAULT_WIDTHS,
     TRAIN_SEED,
@@ -46,6 +47,7 @@ def train(
     device: str = typer.Option("cpu", help="Device of the simulation and the training: cpu or cuda:0."),
     widths: str = typer.Option(",".join(map(str, DEFAULT_WIDTHS)), help="Conv1D widths, e.g. 64,128,256 (paper-sized)."),
     hidden: int = typer.Option(DEFAULT_HIDDEN, help="Width of the MLP head."),
+    show_every: int = typer.Option(DEFAULT_SHOW_EVERY, help="Every this many scenes a small drone show (0 = none)."),
 ):
     """Train the drone/bird PointNet on simulated scenes and write its weights."""
     from functools import partial
@@ -62,7 +64,8 @@ def train(
 
         torch.set_num_threads(threads)
     train_to_folder(out, scenes=scenes, targets=targets, epochs=epochs, seed=seed, device=device,
-                    widths=layer_widths, hidden=hidden, alpha_features=alpha_features, init=init, log=typer.echo,
+                    widths=layer_widths, hidden=hidden, alpha_features=alpha_features, init=init, show_every=show_every,
+                    log=typer.echo,
                     progress=partial(progress, description="simulating training scenes"))
 
 

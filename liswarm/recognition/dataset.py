@@ -5,6 +5,12 @@ ranges 5-300 m, speeds 0-20 m/s, every drone size (0.25-0.6 m) and bird size (0.
 frame's points are segmented into objects by the simulator's truth ids (``segment="truth"``) or
 by `liswarm.dbscan` (``segment="dbscan"``, each cluster labelled by its majority truth id, as the
 pipeline would see it), then fed to the real `Accumulator` once per frame count (1, 3, 5, 10).
+
+With ``show_every = k`` every k-th scene is a small drone show instead (`liswarm.sim.simulate`:
+formations of drones 1.85 m apart, hovering and moving together, flocks of birds crossing, at
+30-220 m): the pipeline's main use. Without them a training run could learn cues of lone
+targets that do not hold in a formation: weights at 97 % on lone targets labelled half the drones
+of a simulated show at 190 m "bird".
 """
 
 from __future__ import annotations
@@ -166,11 +172,50 @@ def _frame_clusters(frame, segment: str, eps: float):
     return labels, owner
 
 
+def _target_scene(rng, sensor, count, seconds, ranges, speeds, device):
+    """(simulation, kind [ids] 0 drone / 1 bird, speed [ids], span [ids]) of lone targets."""
+    from liswarm.sim import simulate_targets
+
+    targets = draw_targets(rng, sensor, count, seconds=seconds, ranges=ranges, speeds=speeds)
+    sim = simulate_targets(targets, seconds=seconds, sensor=sensor, seed=int(rng.integers(2**31)), clutter=False,
+                           device=device)
+    kinds = np.array([1 if t.kind == "bird" else 0 for t in targets])
+    spd = np.array([np.linalg.norm(t.velocity) for t in targets], np.float32)
+    span = np.array([t.span_m for t in targets], np.float32)
+    return sim, kinds, spd, span
+
+
+SHOW_DRONES, SHOW_BIRDS = 40, 8
+SHOW_NEAR_M = (30.0, 180.0)  # the show's near edge is drawn in this band; it spans 40 m
+
+
+def _show_scene(rng, sensor, seconds, device):
+    """The same four arrays for a small drone show (by object id; -1 for debris)."""
+    from liswarm.sim import ScenarioConfig, simulate
+
+    near = float(rng.uniform(*SHOW_NEAR_M))
+    sim = simulate(ScenarioConfig(drones=SHOW_DRONES, birds=SHOW_BIRDS, seconds=seconds, seed=int(rng.integers(2**31)),
+                                  distance_m=(near, near + 40.0), faults={}, clutter=False, sensor=sensor), device=device)
+    objects = sim.objects
+    ids = np.asarray(objects["object_id"], np.int64)
+    kind_names = np.asarray(objects["kind"])
+    size = int(ids.max(initial=-1)) + 1
+    kinds = np.full(size, -1)
+    kinds[ids] = np.where(kind_names == "drone", 0, np.where(kind_names == "bird", 1, -1))
+    span = np.zeros(size, np.float32)
+    span[ids] = np.asarray(objects["span_m"], np.float32)
+    # mean speed over the scene (formations move, transition and hold)
+    spd = np.zeros(size, np.float32)
+    spd[ids] = np.linalg.norm(sim.positions_at(ids, seconds) - sim.positions_at(ids, 0.0), axis=1) / seconds
+    return sim, kinds, spd, span
+
+
 def build_dataset(
     seed: int,
     scenes: int,
     *,
     targets_per_scene: int = 6,
+    show_every: int = 0,
     seconds: float = 1.5,
     sample_points: int = 64,
     segment: str = "truth",
@@ -190,24 +235,23 @@ def build_dataset(
     Args:
         seed: seed of the scenes (training and evaluation use different seeds).
         scenes: number of scenes.
+        show_every: every this many scenes one is a small drone show (0 = none).
         downsample: optional callable Frame -> Frame (e.g. `VoxelDownsample`).
         device: Warp device of the ray caster and the accumulator ("cpu", "cuda:0").
         progress: optional wrapper of the scene loop, e.g. `liswarm.progress.progress`.
     """
     from liswarm.config import AccumulateConfig
-    from liswarm.sim import SensorConfig, simulate_targets
+    from liswarm.sim import SensorConfig
     from liswarm.stages.accumulate import Accumulator
 
     rng = np.random.default_rng(seed)
     sensor = SensorConfig()
     parts, labels, speeds_out, spans, scene_ids, wanted = [], [], [], [], [], []
     for s in (range(scenes) if progress is None else progress(range(scenes), total=scenes)):
-        targets = draw_targets(rng, sensor, targets_per_scene, seconds=seconds, ranges=ranges, speeds=speeds)
-        sim = simulate_targets(targets, seconds=seconds, sensor=sensor, seed=int(rng.integers(2**31)), clutter=False,
-                               device=device)
-        kinds = np.array([1 if t.kind == "bird" else 0 for t in targets])
-        spd = np.array([np.linalg.norm(t.velocity) for t in targets], np.float32)
-        span = np.array([t.span_m for t in targets], np.float32)
+        if show_every > 0 and s % show_every == show_every - 1:
+            sim, kinds, spd, span = _show_scene(rng, sensor, seconds, device)
+        else:
+            sim, kinds, spd, span = _target_scene(rng, sensor, targets_per_scene, seconds, ranges, speeds, device)
         accs = {
             k: Accumulator(
                 AccumulateConfig(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation, sample_points=sample_points),
@@ -223,7 +267,8 @@ def build_dataset(
                 out = acc.update((None, frame.points, frame.reflectivity, frame.offset_s, lab), frame.time_s)
                 if f + 1 < k or len(out) == 0:
                     continue
-                keep = (owner >= 0) & (owner < len(targets))
+                keep = (owner >= 0) & (owner < len(kinds))
+                keep[keep] = kinds[owner[keep]] >= 0  # drones and birds only (no debris)
                 if not keep.any():
                     continue
                 idx = np.flatnonzero(keep)

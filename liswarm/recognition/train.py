@@ -25,11 +25,12 @@ __all__ = ["TrainResult", "batch_inputs", "main", "train_pointnet", "train_to_fo
 TRAIN_SEED = 0
 # CPU-sized defaults (one busy core: 4-11 min of simulation, 8-12 min of training); on a GPU more
 # scenes and the paper-sized widths 64,128,256 fit the same time
-DEFAULT_SCENES = 240
+DEFAULT_SCENES = 320
 DEFAULT_TARGETS = 24
 DEFAULT_EPOCHS = 10
 DEFAULT_WIDTHS = (32, 64, 128)
 DEFAULT_HIDDEN = 64
+DEFAULT_SHOW_EVERY = 4  # every 4th training scene a small drone show (see liswarm.recognition.dataset)
 
 
 @dataclass
@@ -154,6 +155,9 @@ def train_pointnet(
                                class_count=len(CLASSES), mean_pool=mean_pool).to(device)
     if init_state is not None:
         model.load_state_dict(init_state)
+    # balanced classes: show scenes add many more drones than birds
+    counts = torch.bincount(labels, minlength=len(CLASSES)).clamp(min=1).float()
+    class_weight = counts.sum() / (len(CLASSES) * counts)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     steps_per_epoch = max(1, math.ceil(len(rows) / batch_size))
     total_steps = epochs * steps_per_epoch if max_steps is None else max_steps
@@ -171,7 +175,8 @@ def train_pointnet(
             drop = torch.rand(len(pos), generator=gen, device=device) < refl_drop_fraction
             mirror = torch.rand(len(pos), generator=gen, device=device) < 0.5  # same object, other side
             x, mask, d = prepared.batch(pos, drop, mirror)
-            loss = torch.nn.functional.cross_entropy(model(x, mask, d), labels[pos], label_smoothing=0.02)
+            loss = torch.nn.functional.cross_entropy(model(x, mask, d), labels[pos], weight=class_weight,
+                                                     label_smoothing=0.02)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -240,6 +245,7 @@ def train_to_folder(
     epochs: int = DEFAULT_EPOCHS,
     seed: int = TRAIN_SEED,
     device: str = "cpu",
+    show_every: int = DEFAULT_SHOW_EVERY,
     widths=DEFAULT_WIDTHS,
     hidden: int = DEFAULT_HIDDEN,
     alpha_features: bool = False,
@@ -255,6 +261,7 @@ def train_to_folder(
     Args:
         out: folder of the weights.
         scenes, targets: simulated scenes and targets per scene (see `build_dataset`).
+        show_every: every this many scenes one is a small drone show (0 = lone targets only).
         epochs: training epochs.
         seed: seed of the scenes and of the network (never the evaluation seed).
         device: "cpu" or "cuda:0".
@@ -271,9 +278,11 @@ def train_to_folder(
 
     if scenes < 1 or epochs < 1 or targets < 1:
         raise InputError(f"train: scenes, targets and epochs must be >= 1, got {scenes}, {targets}, {epochs}")
+    if show_every < 0:
+        raise InputError(f"train: show_every must be >= 0, got {show_every}")
     init_state = load_weights(init)[0] if init is not None else None
     t0 = time.perf_counter()
-    data = build_dataset(seed, scenes, targets_per_scene=targets, device=device, progress=progress)
+    data = build_dataset(seed, scenes, targets_per_scene=targets, show_every=show_every, device=device, progress=progress)
     sim_s = time.perf_counter() - t0
     log(f"{len(data)} samples ({int((data.label == 0).sum())} drone, {int((data.label == 1).sum())} bird) "
         f"from {scenes} scenes in {sim_s:.0f} s")
@@ -281,7 +290,7 @@ def train_to_folder(
         data, epochs=epochs, seed=seed, widths=tuple(widths), hidden=hidden, alpha_features=alpha_features,
         init_state=init_state, device=device, progress=lambda e, n, loss: log(f"epoch {e}/{n}: loss {loss:.4f}"),
     )
-    meta = dict(result.meta, train_seed=seed, train_scenes=scenes, train_targets_per_scene=targets,
+    meta = dict(result.meta, train_seed=seed, train_scenes=scenes, train_targets_per_scene=targets, train_show_every=show_every,
                 train_seconds=round(result.seconds, 1), simulate_seconds=round(sim_s, 1), train_device=str(device))
     path = save_weights(Path(out) / "pointnet.safetensors", result.model.state_dict(), meta)
     log(f"wrote {path} (simulated in {sim_s:.0f} s, trained in {result.seconds:.0f} s)")
@@ -301,6 +310,7 @@ def main(argv=None) -> int:
     p.add_argument("--hidden", type=int, default=DEFAULT_HIDDEN, help="width of the MLP head")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (0 = torch's default; 1 is fastest on a busy CPU)")
     p.add_argument("--init", type=Path, default=None, help="start from these weights")
+    p.add_argument("--show-every", type=int, default=DEFAULT_SHOW_EVERY, help="every this many scenes a drone show (0 = none)")
     args = p.parse_args(argv)
     from liswarm.errors import InputError
 
@@ -315,7 +325,7 @@ def main(argv=None) -> int:
         return 2
     try:
         train_to_folder(args.out, scenes=args.scenes, targets=args.targets, epochs=args.epochs, seed=args.seed,
-                        device=args.device, widths=widths, hidden=args.hidden, init=args.init,
+                        device=args.device, widths=widths, hidden=args.hidden, init=args.init, show_every=args.show_every,
                         log=lambda s: print(s, flush=True))
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)

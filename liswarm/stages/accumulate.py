@@ -376,8 +376,8 @@ class Accumulator:
             velocity=rows[:, 6:9].astype(np.float32),
         )
 
-    def _last_predecessors(self) -> tuple[np.ndarray, np.ndarray]:
-        """(parent index, frames back) of the newest frame's clusters (-1, 0: none); for tests."""
+    def predecessors(self) -> tuple[np.ndarray, np.ndarray]:
+        """(parent index, frames back) of the newest frame's clusters (-1, 0: none), on the host."""
         c = self._history[-1].cluster_count if self._history else 0
         if c == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)

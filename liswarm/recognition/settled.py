@@ -1,0 +1,74 @@
+"""`SettledLabels`: the network runs only on clusters whose class is not settled yet.
+
+A drone of a show is seen frame after frame, and once its accumulated points have given the
+same confident label several frames running, classifying it again every frame only repeats the
+answer: on the CPU that was 24 of 58 ms of a 500-drone frame and 420 of 640 ms at 5,000 drones.
+A cluster whose accumulator predecessor (`Accumulator.predecessors`) carries a label with a streak
+of ``settled_frames`` confident frames (score >= ``settled_score``) keeps it and its score; every
+``settled_recheck_frames``-th frame of a streak it is classified again, so a label that would
+change does within that many frames. ``settled_frames = 0`` classifies every cluster every frame.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from liswarm.recognition.classifier import UNKNOWN
+
+__all__ = ["SettledLabels"]
+
+
+class SettledLabels:
+    """Labels of the last frames' clusters and their streaks, aligned with an accumulator's history.
+
+    Args:
+        config: `liswarm.config.ClassifyConfig` (``settled_frames``, ``settled_score``,
+            ``settled_recheck_frames``, ``unknown_below_points``).
+        depth: frames an accumulator predecessor may lie back (`Accumulator.depth`).
+    """
+
+    def __init__(self, config, depth: int):
+        self.config = config
+        self._frames = deque(maxlen=max(int(depth), 1))  # per past frame: (labels, scores, streak)
+        self.reused = 0  # clusters of the last frame that kept a settled label
+
+    def reset(self):
+        self._frames.clear()
+
+    def predict(self, classifier, samples, parent: np.ndarray, parent_age: np.ndarray):
+        """(labels, scores) of every cluster of ``samples``, as ``classifier.predict`` gives them,
+        the network run only on the clusters without a settled predecessor.
+
+        Args:
+            parent, parent_age: each cluster's predecessor (index in its frame, frames back;
+                -1 / 0 for none), from the accumulator update that made ``samples``.
+        """
+        cfg = self.config
+        n = len(samples)
+        prev_label = np.full(n, UNKNOWN, dtype="<U7")
+        prev_score = np.zeros(n, np.float32)
+        prev_streak = np.zeros(n, np.int64)
+        parent, parent_age = np.asarray(parent, np.int64), np.asarray(parent_age, np.int64)
+        for age in np.unique(parent_age[(parent >= 0) & (parent_age >= 1) & (parent_age <= len(self._frames))]):
+            rows = np.flatnonzero((parent >= 0) & (parent_age == age))
+            labels, scores, streak = self._frames[-int(age)]
+            prev_label[rows], prev_score[rows], prev_streak[rows] = labels[parent[rows]], scores[parent[rows]], streak[parent[rows]]
+        reuse = np.zeros(n, bool)
+        if cfg.settled_frames > 0:
+            recheck = max(int(cfg.settled_recheck_frames), 1)
+            reuse = (prev_streak >= cfg.settled_frames) & ((prev_streak + 1) % recheck != 0)
+            reuse &= np.asarray(samples.point_total) >= cfg.unknown_below_points  # too few points: "unknown" as ever
+        labels, scores = prev_label.copy(), prev_score.copy()
+        run = np.flatnonzero(~reuse)
+        if len(run) == n:
+            labels, scores = classifier.predict(samples)
+        elif len(run):
+            labels[run], scores[run] = classifier.predict(samples.subset(run))
+        # a streak counts the confident frames in a row with the same label along the chain
+        confident = (labels != UNKNOWN) & (scores >= cfg.settled_score)
+        streak = np.where(confident, np.where(labels == prev_label, prev_streak + 1, 1), 0)
+        self._frames.append((labels, scores, streak))
+        self.reused = int(reuse.sum())
+        return labels, scores
