@@ -8,9 +8,11 @@ pipeline would see it), then fed to the real `Accumulator` once per frame count 
 
 With ``show_every = k`` every k-th scene is a small drone show instead (`liswarm.sim.simulate`:
 formations of drones 1.85 m apart, hovering and moving together, flocks of birds crossing, at
-30-220 m): the pipeline's main use. Without them a training run could learn cues of lone
-targets that do not hold in a formation: weights at 97 % on lone targets labelled half the drones
-of a simulated show at 190 m "bird".
+30-220 m): the pipeline's main use. Without them a training run can learn cues of lone targets
+that do not hold in a formation: one run's weights, at 97 % on lone targets, labelled half the
+drones of a simulated show at 190 m "bird". Weights trained with a show every 4th scene labelled
+98 % of a show's drone detections right (the shipped ones 97 %) but lost a point on lone targets
+and 0.11 of the demo's MOTA (unexplained), so the default stays 0.
 """
 
 from __future__ import annotations

@@ -25,12 +25,12 @@ __all__ = ["TrainResult", "batch_inputs", "main", "train_pointnet", "train_to_fo
 TRAIN_SEED = 0
 # CPU-sized defaults (one busy core: 4-11 min of simulation, 8-12 min of training); on a GPU more
 # scenes and the paper-sized widths 64,128,256 fit the same time
-DEFAULT_SCENES = 320
+DEFAULT_SCENES = 240
 DEFAULT_TARGETS = 24
 DEFAULT_EPOCHS = 10
 DEFAULT_WIDTHS = (32, 64, 128)
 DEFAULT_HIDDEN = 64
-DEFAULT_SHOW_EVERY = 4  # every 4th training scene a small drone show (see liswarm.recognition.dataset)
+DEFAULT_SHOW_EVERY = 0  # every k-th training scene a small drone show (see liswarm.recognition.dataset); 0 = none
 
 
 @dataclass
