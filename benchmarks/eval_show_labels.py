@@ -23,16 +23,12 @@ def _truth_of_clusters(frame, det, clusters) -> np.ndarray:
     """Majority truth id of each cluster index in ``clusters`` (-1: no object point)."""
     from scipy.spatial import cKDTree
 
+    from liswarm.recognition.dataset import cluster_owners
+
     pts = np.asarray(det.points, np.float64).reshape(-1, 3)
-    lab = np.asarray(det.labels)
     near = cKDTree(frame.points).query(pts)[1] if len(pts) else np.zeros(0, np.int64)
-    truth = frame.truth[near]
-    out = np.full(len(clusters), -1)
-    for j, c in enumerate(clusters):
-        t = truth[(lab == c) & (truth >= 0)]
-        if len(t):
-            out[j] = np.bincount(t).argmax()
-    return out
+    owners = cluster_owners(np.asarray(det.labels), frame.truth[near], int(det.clusters.cluster_count))
+    return owners[np.asarray(clusters, np.int64)]
 
 
 def evaluate(args) -> dict:

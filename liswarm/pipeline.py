@@ -98,8 +98,11 @@ class SwarmPipeline:
         # 6. classify drone / bird (unknown below a point count); a cluster whose predecessor's
         #    label has settled keeps it without the network
         t0 = time.perf_counter()
-        parent, parent_age = self.accumulator.predecessors()
-        labels, scores = self.settled.predict(self.classifier, samples, parent, parent_age)
+        if self.config.classify.settled_frames > 0:
+            parent, parent_age = self.accumulator.predecessors()  # a device read: only when used
+            labels, scores = self.settled.predict(self.classifier, samples, parent, parent_age)
+        else:
+            labels, scores = self.classifier.predict(samples)
         timings["classify"] = (time.perf_counter() - t0) * 1e3
 
         # 7. track: each detection is filtered at its own measurement time; clusters wider than

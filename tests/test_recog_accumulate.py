@@ -228,6 +228,27 @@ class _ReferenceAccumulator:
         return out
 
 
+def _moving_clusters(rng, m, max_size, times):
+    """Frames (t, points, reflectivity, offsets, labels) of ``m`` clusters of 1..max_size-1
+    points moving at all ranges, a quarter missing from each frame, renumbered and shuffled
+    every frame, with three noise points."""
+    centre = np.c_[rng.uniform(20, 240, m), rng.uniform(-60, 60, m), rng.uniform(5, 60, m)]
+    vel = rng.normal(0, 4, (m, 3))
+    size = rng.integers(1, max_size, m)
+    for t in times:
+        seen = np.flatnonzero(rng.uniform(size=m) > 0.25)
+        lab_of = np.full(m, -1)
+        lab_of[seen] = rng.permutation(len(seen))
+        obj = np.repeat(seen, size[seen])
+        pts = np.r_[centre[obj] + vel[obj] * t + rng.normal(0, 0.1, (len(obj), 3)), rng.uniform(0, 5, (3, 3))]
+        labels = np.r_[lab_of[obj], [-1, -1, -1]]
+        perm = rng.permutation(len(labels))
+        pts, labels = pts[perm].astype(np.float32), labels[perm]
+        refl = rng.uniform(0, 100, len(labels)).astype(np.float32)
+        offs = rng.uniform(0, 0.1, len(labels)).astype(np.float32)
+        yield t, pts, refl, offs, labels
+
+
 @pytest.mark.parametrize("mc", [True, False])
 def test_vectorised_path_matches_reference_on_a_multi_frame_scene(device, mc):
     # moving clusters at all ranges, points shuffled, clusters missing for some frames (older
@@ -236,24 +257,8 @@ def test_vectorised_path_matches_reference_on_a_multi_frame_scene(device, mc):
     cfg = AccumulateConfig(motion_compensation=mc, sample_points=16)
     acc = Accumulator(cfg, device=device)
     ref = _ReferenceAccumulator(cfg, acc.depth)
-    m = 40
-    centre = np.c_[rng.uniform(20, 240, m), rng.uniform(-60, 60, m), rng.uniform(5, 60, m)]
-    vel = rng.normal(0, 4, (m, 3))
-    size = rng.integers(1, 12, m)
     times = [0.1 * f for f in range(16)] + [0.05 + 0.1 * f for f in range(6)]
-    for f, t in enumerate(times):
-        seen = np.flatnonzero(rng.uniform(size=m) > 0.25)
-        lab_of = np.full(m, -1)
-        lab_of[seen] = rng.permutation(len(seen))
-        obj = np.repeat(seen, size[seen])
-        pts = centre[obj] + vel[obj] * t + rng.normal(0, 0.1, (len(obj), 3))
-        labels = lab_of[obj]
-        pts = np.r_[pts, rng.uniform(0, 5, (3, 3))].astype(np.float32)
-        labels = np.r_[labels, [-1, -1, -1]]
-        perm = rng.permutation(len(labels))
-        pts, labels = pts[perm], labels[perm]
-        refl = rng.uniform(0, 100, len(labels)).astype(np.float32)
-        offs = rng.uniform(0, 0.1, len(labels)).astype(np.float32)
+    for f, (t, pts, refl, offs, labels) in enumerate(_moving_clusters(rng, 40, 12, times)):
         got = acc.update((None, pts, refl, offs, labels), t)
         want = ref.update(pts, refl, offs, labels, t, cfg.sample_points)
         assert got.frames.tolist() == want["frames"], f
@@ -425,23 +430,9 @@ def test_kernels_equal_the_host_implementation(device, mc):
     cfg = AccumulateConfig(motion_compensation=mc, sample_points=16)
     acc = Accumulator(cfg, device=device, capacity=64, cluster_capacity=8)  # grows on the way
     ref = _HostAccumulator(cfg, acc.depth)
-    m = 60
-    centre = np.c_[rng.uniform(20, 240, m), rng.uniform(-60, 60, m), rng.uniform(5, 60, m)]
-    vel = rng.normal(0, 4, (m, 3))
-    size = rng.integers(1, 14, m)
     times = [0.1 * f for f in range(18)] + [0.05 + 0.1 * f for f in range(5)]
     exact = device == "cpu"
-    for f, t in enumerate(times):
-        seen = np.flatnonzero(rng.uniform(size=m) > 0.25)
-        lab_of = np.full(m, -1)
-        lab_of[seen] = rng.permutation(len(seen))
-        obj = np.repeat(seen, size[seen])
-        pts = np.r_[centre[obj] + vel[obj] * t + rng.normal(0, 0.1, (len(obj), 3)), rng.uniform(0, 5, (3, 3))]
-        labels = np.r_[lab_of[obj], [-1, -1, -1]]
-        perm = rng.permutation(len(labels))
-        pts, labels = pts[perm].astype(np.float32), labels[perm]
-        refl = rng.uniform(0, 100, len(labels)).astype(np.float32)
-        offs = rng.uniform(0, 0.1, len(labels)).astype(np.float32)
+    for f, (t, pts, refl, offs, labels) in enumerate(_moving_clusters(rng, 60, 14, times)):
         frames = 7 if f == 12 else None
         got = acc.update((None, pts, refl, offs, labels), t, frames=frames)
         want = ref.update(pts, refl, offs, labels, t, frames)

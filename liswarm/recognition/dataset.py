@@ -23,7 +23,7 @@ import numpy as np
 
 from liswarm.recognition.samples import ClusterSamples
 
-__all__ = ["Dataset", "FRAME_COUNTS", "VoxelDownsample", "build_dataset", "draw_targets"]
+__all__ = ["Dataset", "FRAME_COUNTS", "VoxelDownsample", "build_dataset", "cluster_owners", "draw_targets"]
 
 FRAME_COUNTS = (1, 3, 5, 10)
 DRONE_SPAN_M = (0.25, 0.6)
@@ -164,14 +164,22 @@ def _frame_clusters(frame, segment: str, eps: float):
     from liswarm import dbscan
 
     labels = np.asarray(dbscan(frame.points, eps, 1)).astype(np.int64)
-    k = int(labels.max(initial=-1)) + 1
-    owner = np.full(k, -1, np.int64)
-    for c in range(k):
+    return labels, cluster_owners(labels, truth, int(labels.max(initial=-1)) + 1)
+
+
+def cluster_owners(labels: np.ndarray, truth: np.ndarray, count: int) -> np.ndarray:
+    """Object id most of each cluster's points came from (lowest id on a tie; -1: none).
+
+    Args:
+        labels: cluster label per point (0..count-1, -1 noise); truth: object id per point (-1 none).
+    """
+    owner = np.full(count, -1, np.int64)
+    for c in range(count):
         t = truth[labels == c]
         t = t[t >= 0]
         if len(t):
             owner[c] = np.bincount(t).argmax()
-    return labels, owner
+    return owner
 
 
 def _target_scene(rng, sensor, count, seconds, ranges, speeds, device):
