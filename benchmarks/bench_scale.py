@@ -184,6 +184,8 @@ def measure_pipeline(frames, *, device: str, config: Config, warmup: int):
         "detections_last_frame": int(len(last.detections.points)),
         "confirmed_tracks_last_frame": int(sum(t.state == "confirmed" for t in last.tracks)),
         "points_clustered_last_frame": int(last.points_clustered),
+        # clusters of the last frame that kept a settled label (the network ran on the rest)
+        "settled_share_last_frame": pipeline.settled.reused / max(len(last.detections.points), 1),
     }
 
 
@@ -381,8 +383,9 @@ def main(argv=None):
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--drones", default="150,500,1000,5000,10000,15000")
     ap.add_argument("--sim-drones", default="500", help="sizes also run on simulated frames ('' = none)")
-    ap.add_argument("--frames", type=int, default=12, help="frames per size (the first --warmup are not timed)")
-    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--frames", type=int, default=17, help="frames per size (the first --warmup are not timed)")
+    ap.add_argument("--warmup", type=int, default=None,
+                    help="untimed frames (default: until labels can settle, classify.settled_frames + 2)")
     ap.add_argument("--size-budget-s", type=float, default=8.0,
                     help="frames per size are cut so that the plain and streamed runs take about this long")
     ap.add_argument("--sklearn-budget-s", type=float, default=6.0, help="frames of the sklearn peer per size")
@@ -395,6 +398,8 @@ def main(argv=None):
 
     device = resolve_device(args.device)
     config = Config()
+    if args.warmup is None:  # time the steady state of a stream: settled labels skip the network
+        args.warmup = config.classify.settled_frames + 2 if config.classify.settled_frames > 0 else 2
     sizes = [int(s) for s in args.drones.split(",") if s.strip()]
     sim_sizes = [int(s) for s in args.sim_drones.split(",") if s.strip()]
     try:

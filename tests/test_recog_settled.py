@@ -16,9 +16,11 @@ class _RuleClassifier:
     def __init__(self):
         self.flip_x = 50.0
         self.seen = []
+        self.centroids = []  # per call: the centroids of the clusters it classified
 
     def predict(self, samples):
         self.seen.append(len(samples))
+        self.centroids.append(np.asarray(samples.centroid))
         drone = np.asarray(samples.centroid)[:, 0] < self.flip_x
         labels = np.where(drone, "drone", "bird").astype("<U7")
         labels[np.asarray(samples.point_total) < 3] = "unknown"
@@ -60,13 +62,23 @@ def test_settled_clusters_skip_the_network_and_keep_their_labels(device, rng):
         np.testing.assert_array_equal(sa, sb)
         assert reused == 0
     known = 39
-    # frames 0-2 build the streak; from frame 3 on every known cluster keeps its label, but on
-    # the frames where a streak reaches a multiple of 7 all of them are classified again
+    # frames 0-2 build the streak; from frame 3 on each known cluster keeps its label and is
+    # classified again once every 7 frames, the clusters' rechecks spread over the 7 frames
     assert clf.seen[:3] == [40, 40, 40]
-    assert clf.seen[3] == 40 - known and got[3][3] == known
     assert full.seen == [40] * 25
-    rechecks = [f for f, n in enumerate(clf.seen) if n == 40]
-    assert rechecks == [0, 1, 2, 6, 13, 20]
+    classified = {i: [] for i in range(40)}
+    for f, cents in enumerate(clf.centroids):
+        for c in cents:
+            classified[int(np.argmin(np.linalg.norm(centres - c, axis=1)))].append(f)
+    assert classified[0] == list(range(25))  # the "unknown" cluster: every frame
+    for i in range(1, 40):
+        later = np.asarray(classified[i][3:])
+        assert classified[i][:3] == [0, 1, 2] and len(later) >= 3 and (np.diff(later) == 7).all(), classified[i]
+        assert later[0] <= 3 + 7 - 1
+    per_frame = np.asarray(clf.seen[3:]) - 1
+    assert per_frame.sum() == sum(len(classified[i]) - 3 for i in range(1, 40))
+    assert per_frame.max() <= -(-known // 7) + 1  # spread: about a seventh per frame, no frame of all
+    assert all(r[3] == 40 - 1 - n for r, n in zip(got[3:], per_frame))  # the rest kept their label
 
 
 def test_a_changed_answer_is_taken_within_the_recheck_period(device, rng):
@@ -93,7 +105,7 @@ def test_time_going_back_restarts_the_streaks(rng):
     frames = [_frame(rng, centres, np.full(10, 6)) for _ in range(8)]
     clf = _RuleClassifier()
     acc = Accumulator(AccumulateConfig(), device="cpu")
-    settled = SettledLabels(ClassifyConfig(settled_frames=2), acc.depth)
+    settled = SettledLabels(ClassifyConfig(settled_frames=2, settled_recheck_frames=100), acc.depth)
     reused = []
     for f, t in enumerate([0.0, 0.1, 0.2, 0.3, 0.05, 0.15, 0.25]):  # a new sequence at 0.05
         samples = acc.update(frames[f], t)

@@ -258,3 +258,37 @@ def test_match_faults_reports_late_faults_where_the_drone_is_then():
     assert late["late"] == 2 and late["false_alarms"] == 0
     assert late["reported_s"] == pytest.approx([2.0, 1.0])
     assert match_faults(injected, detected, late_s=10.0)["late"] == 1  # without locate: 8 m from the start
+
+
+def test_reference_lookup_equals_a_search_of_every_row(clean_show):
+    """The one-column lookup of the state `window` seconds ago equals searching each track's own
+    history, with tracks born and deleted along the way (10 % missed detections)."""
+    tracker, detector = Tracker(TrackConfig(measurement_noise_m=0.15)), FaultDetector()
+    checked = young = 0
+    for frame, (t, det) in enumerate(zip(clean_show.times, clean_show.detections)):
+        if 30 <= frame < 50:  # half the swarm unseen for 2 s: its tracks die and are born again
+            keep = det.position[:, 0] > np.median(det.position[:, 0])
+            det = Detections.from_arrays(det.position[keep], time_s=det.time_s[keep])
+        arrays = tracker.step(det, t)
+        detector.update(arrays, t)
+        rows = detector._known_rows[np.searchsorted(detector._known_ids, arrays["track_id"])]
+        for window in (1.0, 3.0):
+            ht = detector._hist_t[rows]
+            gap = np.abs(np.where(np.isnan(ht), np.inf, ht) - (t - window))
+            col = np.argmin(gap, axis=1)
+            n = np.arange(len(rows))
+            ok = (gap[n, col] <= 0.25 * window) & (ht[n, col] - detector._born_t[rows] >= 1.0)
+            p, v, when = detector._reference(rows, t, window)
+            np.testing.assert_array_equal(p, np.where(ok[:, None], detector._hist_p[rows, col], np.nan))
+            np.testing.assert_array_equal(v, np.where(ok[:, None], detector._hist_v[rows, col], np.nan))
+            np.testing.assert_array_equal(when, np.where(ok, ht[n, col], np.nan))
+            checked += int(ok.sum())
+            young += int((~ok).sum())
+    assert checked > 1000 and young > 50  # both paths ran
+
+
+def test_a_frame_listing_a_track_twice_is_an_input_error():
+    arrays = Tracker().step(Detections.from_arrays(np.array([[0.0, 100.0, 20.0]]), time_s=0.0), 0.0)
+    twice = {k: np.concatenate([v, v]) for k, v in arrays.items()}
+    with pytest.raises(InputError, match="track_id twice"):
+        FaultDetector().update(twice, 0.0)

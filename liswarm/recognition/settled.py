@@ -4,9 +4,12 @@ A drone of a show is seen frame after frame, and once its accumulated points hav
 same confident label several frames running, classifying it again every frame only repeats the
 answer: on the CPU that was 24 of 58 ms of a 500-drone frame and 420 of 640 ms at 5,000 drones.
 A cluster whose accumulator predecessor (`Accumulator.predecessors`) carries a label with a streak
-of ``settled_frames`` confident frames (score >= ``settled_score``) keeps it and its score; every
-``settled_recheck_frames``-th frame of a streak it is classified again, so a label that would
-change does within that many frames. ``settled_frames = 0`` classifies every cluster every frame.
+of ``settled_frames`` confident frames (score >= ``settled_score``) keeps it and its score; once
+every ``settled_recheck_frames`` frames of a streak it is classified again, so a label that would
+change does within that many frames. The rechecks of different chains fall on different frames
+(each chain takes a phase when its streak starts): a show whose drones all settled together
+rechecks a tenth of them each frame, not all of them every tenth frame (a latency spike).
+``settled_frames = 0`` classifies every cluster every frame.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ class SettledLabels:
 
     def __init__(self, config, depth: int):
         self.config = config
-        self._frames = deque(maxlen=max(int(depth), 1))  # per past frame: (labels, scores, streak)
+        self._frames = deque(maxlen=max(int(depth), 1))  # per past frame: (labels, scores, streak, phase)
         self.reused = 0  # clusters of the last frame that kept a settled label
 
     def reset(self):
@@ -50,15 +53,18 @@ class SettledLabels:
         prev_label = np.full(n, UNKNOWN, dtype="<U7")
         prev_score = np.zeros(n, np.float32)
         prev_streak = np.zeros(n, np.int64)
+        prev_phase = np.zeros(n, np.int64)
         parent, parent_age = np.asarray(parent, np.int64), np.asarray(parent_age, np.int64)
         for age in np.unique(parent_age[(parent >= 0) & (parent_age >= 1) & (parent_age <= len(self._frames))]):
             rows = np.flatnonzero((parent >= 0) & (parent_age == age))
-            labels, scores, streak = self._frames[-int(age)]
-            prev_label[rows], prev_score[rows], prev_streak[rows] = labels[parent[rows]], scores[parent[rows]], streak[parent[rows]]
+            labels, scores, streak, phase = self._frames[-int(age)]
+            src = parent[rows]
+            prev_label[rows], prev_score[rows] = labels[src], scores[src]
+            prev_streak[rows], prev_phase[rows] = streak[src], phase[src]
+        recheck = max(int(cfg.settled_recheck_frames), 1)
         reuse = np.zeros(n, bool)
         if cfg.settled_frames > 0:
-            recheck = max(int(cfg.settled_recheck_frames), 1)
-            reuse = (prev_streak >= cfg.settled_frames) & ((prev_streak + 1) % recheck != 0)
+            reuse = (prev_streak >= cfg.settled_frames) & ((prev_streak + 1 + prev_phase) % recheck != 0)
             reuse &= np.asarray(samples.point_total) >= cfg.unknown_below_points  # too few points: "unknown" as ever
         labels, scores = prev_label.copy(), prev_score.copy()
         run = np.flatnonzero(~reuse)
@@ -69,6 +75,9 @@ class SettledLabels:
         # a streak counts the confident frames in a row with the same label along the chain
         confident = (labels != UNKNOWN) & (scores >= cfg.settled_score)
         streak = np.where(confident, np.where(labels == prev_label, prev_streak + 1, 1), 0)
-        self._frames.append((labels, scores, streak))
+        # a new streak takes its phase from its place in the frame: chains that start together
+        # spread their rechecks over the period
+        phase = np.where(streak > 1, prev_phase, np.arange(n) % recheck)
+        self._frames.append((labels, scores, streak, phase))
         self.reused = int(reuse.sum())
         return labels, scores

@@ -58,6 +58,7 @@ from liswarm.config import FaultConfig
 from liswarm.errors import InputError
 from liswarm.tracking.fault_events import FAULT_KINDS, FaultEvent, _RUN, quiet_nan_warnings
 from liswarm.tracking.plan_faults import PlanSlots
+from liswarm.tracking.tracker import query_workers
 
 __all__ = ["FAULT_KINDS", "FaultDetector", "FaultEvent"]
 
@@ -82,8 +83,12 @@ class FaultDetector:
             raise InputError(f"faults: plan must have positions(t_s) -> [drones, 3], got {type(plan).__name__}")
         self.plan = plan
         self.events: list[FaultEvent] = []
-        self._slot: dict[int, int] = {}  # track id -> row of the per-track state below
+        # track id -> row of the per-track state below, as two arrays sorted by id (a dict lookup
+        # per track per frame was a third of this stage at 15,000 tracks)
+        self._known_ids = np.zeros(0, np.int64)
+        self._known_rows = np.zeros(0, np.int64)
         self._free: list[int] = []
+        self._col_t = np.full(_HISTORY, np.nan)  # frame time written to each history column
         self._grow(256)
         self._frame = 0
         self._prev: dict | None = None  # last frame's tracks (to see deletions)
@@ -170,33 +175,52 @@ class FaultDetector:
 
     def _rows(self, a: dict, t: float) -> np.ndarray:
         """State rows of this frame's tracks; new tracks get fresh rows (and a possible parent)."""
-        ids = a["track_id"].tolist()
-        new = [i for i, track_id in enumerate(ids) if track_id not in self._slot]
-        if len(new) > len(self._free):
-            self._grow(max(2 * self._capacity, self._capacity + len(new)))
-        for i in new:
-            row = self._free.pop()
-            self._slot[ids[i]] = row
-            self._reset(row)
-            self._born_t[row] = t
-        rows = np.fromiter((self._slot[i] for i in ids), np.int64, len(ids))
-        if new and self._slots is None:
-            self._find_parents(a, rows, np.asarray(new, np.int64), t)
+        ids = np.asarray(a["track_id"], np.int64)
+        where = np.searchsorted(self._known_ids, ids)
+        known = np.zeros(len(ids), bool)
+        if len(self._known_ids):
+            known = self._known_ids[np.minimum(where, len(self._known_ids) - 1)] == ids
+        new = np.flatnonzero(~known)
+        if len(new):
+            if len(np.unique(ids[new])) < len(new):
+                raise InputError("faults: a frame lists the same track_id twice")
+            if len(new) > len(self._free):
+                self._grow(max(2 * self._capacity, self._capacity + len(new)))
+            taken = np.asarray(self._free[-len(new):][::-1], np.int64)  # the rows list.pop() would give
+            del self._free[-len(new):]
+            self._reset(taken)
+            self._born_t[taken] = t
+            new_ids = ids[new]
+            if len(self._known_ids) and new_ids.min() <= self._known_ids[-1] or np.any(np.diff(new_ids) < 0):
+                order = np.argsort(np.concatenate([self._known_ids, new_ids]), kind="stable")
+                self._known_ids = np.concatenate([self._known_ids, new_ids])[order]
+                self._known_rows = np.concatenate([self._known_rows, taken])[order]
+            else:  # the tracker's ids only grow: append
+                self._known_ids = np.concatenate([self._known_ids, new_ids])
+                self._known_rows = np.concatenate([self._known_rows, taken])
+            where = np.searchsorted(self._known_ids, ids)
+        rows = self._known_rows[where]
+        if len(new) and self._slots is None:
+            self._find_parents(a, rows, new, t)
         return rows
 
-    def _reset(self, row: int) -> None:
-        self._hist_t[row] = np.nan
-        self._meas_t[row] = np.nan
-        self._parent[row] = -1
-        self._parent_gap[row] = np.nan
-        self._stopped_since[row] = np.nan
-        self._moved_t[row] = -np.inf
-        self._tie[row] = self._cand[row] = -1
-        self._cand_n[row] = self._run_n[row] = 0
-        self._stray[row] = False
+    def row_of(self, track_id: int) -> int:
+        """The state row of a track seen in this frame."""
+        return int(self._known_rows[np.searchsorted(self._known_ids, track_id)])
+
+    def _reset(self, rows: np.ndarray) -> None:
+        self._hist_t[rows] = np.nan
+        self._meas_t[rows] = np.nan
+        self._parent[rows] = -1
+        self._parent_gap[rows] = np.nan
+        self._stopped_since[rows] = np.nan
+        self._moved_t[rows] = -np.inf
+        self._tie[rows] = self._cand[rows] = -1
+        self._cand_n[rows] = self._run_n[rows] = 0
+        self._stray[rows] = False
         for kind in FAULT_KINDS:
-            self._count[kind][row] = 0
-            self._raised[kind][row] = False
+            self._count[kind][rows] = 0
+            self._raised[kind][rows] = False
 
     def _gone(self, a: dict) -> np.ndarray:
         """Which of last frame's tracks are no longer reported (deleted)."""
@@ -207,13 +231,14 @@ class FaultDetector:
     def _release(self, gone: np.ndarray) -> None:
         if not gone.any():
             return
-        for track_id, row in zip(self._prev["track_id"][gone].tolist(), self._prev["rows"][gone].tolist()):
-            del self._slot[track_id]
-            self._free.append(row)
+        keep = ~np.isin(self._known_ids, self._prev["track_id"][gone])
+        self._known_ids, self._known_rows = self._known_ids[keep], self._known_rows[keep]
+        self._free += self._prev["rows"][gone].tolist()
 
     def _record(self, a, rows, t) -> None:
         """Appends this frame's filtered state and raw detection to each track's history."""
         column = self._frame % _HISTORY
+        self._col_t[column] = t
         self._hist_t[rows, column] = t
         self._hist_p[rows, column] = a["position"]
         self._hist_v[rows, column] = a["velocity"]
@@ -288,16 +313,20 @@ class FaultDetector:
 
     def _reference(self, rows, t: float, window: float):
         """Filtered position and velocity about ``window`` seconds ago (NaN if the track is younger)."""
-        ht = self._hist_t[rows]
         target = t - window
+        # A row holds every frame since its birth (a track missing from a frame is released and
+        # comes back as a new row), NaN before, so the column nearest the target is the frame's
+        # for every row; a row born after that frame would find its own nearest at its birth,
+        # which the settle test below rejects anyway: NaN (no reference) either way.
+        gap_all = np.abs(np.where(np.isnan(self._col_t), np.inf, self._col_t) - target)
+        col = int(np.argmin(gap_all))
+        ht = self._hist_t[rows, col]
         gap = np.abs(np.where(np.isnan(ht), np.inf, ht) - target)
-        col = np.argmin(gap, axis=1)
-        n = np.arange(len(rows))
         # a reference from the track's first second would carry the birth's unknown velocity
-        ok = (gap[n, col] <= 0.25 * window) & (ht[n, col] - self._born_t[rows] >= _SETTLE_S)
+        ok = (gap <= 0.25 * window) & (ht - self._born_t[rows] >= _SETTLE_S)
         p = np.where(ok[:, None], self._hist_p[rows, col], np.nan)
         v = np.where(ok[:, None], self._hist_v[rows, col], np.nan)
-        return p, v, np.where(ok, ht[n, col], np.nan)
+        return p, v, np.where(ok, ht, np.nan)
 
     def _fall(self, a, rows, t, fresh):
         cfg = self.config
@@ -412,7 +441,8 @@ class FaultDetector:
         if k < 2:
             return np.full((len(idx), 1, values.shape[1]), np.nan)
         dist, nb = cKDTree(a["position"][pool]).query(a["position"][idx], k=k,
-                                                       distance_upper_bound=self.config.neighbour_radius_m)
+                                                       distance_upper_bound=self.config.neighbour_radius_m,
+                                                       workers=query_workers(len(idx)))
         dist, nb = dist.reshape(len(idx), k), nb.reshape(len(idx), k)
         ok = np.isfinite(dist)
         other = np.where(ok, pool[np.minimum(nb, len(pool) - 1)], -1)

@@ -539,7 +539,7 @@ class PlanSlots:
                                 np.zeros(3) if drift is None or kind == "freeze" else np.asarray(drift, np.float64)])
         if i >= 0:
             track_id = int(a["track_id"][i])
-            o._raised[kind][o._slot[track_id]] = True
+            o._raised[kind][o.row_of(track_id)] = True
             for orphan in self.orphans:  # its detections off the plan so far are this fault's
                 if orphan[2] == track_id:
                     orphan[3] = True

@@ -22,12 +22,13 @@ from liswarm.tracking.assign import assign_components
 from liswarm.tracking.detections import LABELS, Detections
 from liswarm.tracking.models import get_cost, get_motion_model
 
-__all__ = ["STATES", "TABLE_COLUMNS", "Track", "TrackList", "Tracker"]
+__all__ = ["STATES", "TABLE_COLUMNS", "Track", "TrackList", "Tracker", "query_workers"]
 
 STATES = ("tentative", "confirmed", "lost")
 TABLE_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points")
 _NEIGHBOURS = 3  # detections looked up per track before an exact fallback query
 _SWARM_NEIGHBOURS = 16  # nearest confirmed tracks whose velocities form the swarm prior
+_PARALLEL_QUERIES = 4096  # k-d tree queries of at least this many points use every core
 
 
 @dataclass(slots=True)
@@ -303,7 +304,8 @@ class Tracker:
         subject = np.arange(len(self._ids)) if targets is None else np.asarray(targets, np.int64)
         pos = self.model.propagate(self._x, time_s - self._t)[:, 0]
         k = min(_SWARM_NEIGHBOURS + 1, len(anchor))
-        dist, idx = cKDTree(pos[anchor]).query(pos[subject], k=k, distance_upper_bound=cfg.swarm_radius_m)
+        dist, idx = cKDTree(pos[anchor]).query(pos[subject], k=k, distance_upper_bound=cfg.swarm_radius_m,
+                                                 workers=query_workers(len(subject)))
         dist, idx = dist.reshape(len(subject), k), idx.reshape(len(subject), k)
         ok = np.isfinite(dist)
         safe = np.where(ok, idx, 0)
@@ -485,7 +487,8 @@ def _pairs_within(points: np.ndarray, centres: np.ndarray, radius: np.ndarray):
     for sel in (np.flatnonzero(radius <= cut), np.flatnonzero(radius > cut)):
         if len(sel) == 0:
             continue
-        dist, idx = tree.query(centres[sel], k=k, distance_upper_bound=float(radius[sel].max()))
+        dist, idx = tree.query(centres[sel], k=k, distance_upper_bound=float(radius[sel].max()),
+                               workers=query_workers(len(sel)))
         ok = dist.reshape(len(sel), k) < radius[sel, None]
         whole = ok[:, -1] if k < len(points) else np.zeros(len(sel), bool)
         full.append(sel[whole])
@@ -494,12 +497,18 @@ def _pairs_within(points: np.ndarray, centres: np.ndarray, radius: np.ndarray):
         cols.append(idx.reshape(len(sel), k)[ok])
     full = np.concatenate(full)
     if len(full):  # more points inside than looked up: take them all
-        lists = tree.query_ball_point(centres[full], radius[full])
+        lists = tree.query_ball_point(centres[full], radius[full], workers=query_workers(len(full)))
         rows.append(np.repeat(full, [len(item) for item in lists]))
         cols.append(np.concatenate([np.asarray(item, np.int64) for item in lists]))
     rows, cols = np.concatenate(rows), np.concatenate(cols).astype(np.int64)
     order = np.argsort(rows * len(points) + cols, kind="stable")
     return rows[order], cols[order]
+
+
+def query_workers(count: int) -> int:
+    """Threads for a k-d tree query of ``count`` points: all cores for big ones (a 15,000-track
+    frame), one for small ones (starting threads costs more than they save)."""
+    return -1 if count >= _PARALLEL_QUERIES else 1
 
 
 _SORTED_LABELS = np.asarray(sorted(LABELS))
