@@ -2,8 +2,8 @@
 # The GPU run of the device tool (see ../shared/device/README.md): after Warp is staged, installs
 # the project offline, runs the kernel tests on cuda:0 and every benchmark, and leaves the JSON and
 # logs in $OUT/results.tar.gz (the device tool brings back at most 8 files).
-#   usage: bash benchmarks/gpu_suite.sh PART   (PART = tests | cluster | bench | eval | million | train; cluster = the DBSCAN and
-#   detector benchmarks only; million = the 1M-point DBSCAN against scikit-learn on all cores; train = the classifier's
+#   usage: bash benchmarks/gpu_suite.sh PART   (PART = tests | cluster | bench | runtime | eval | million | train; cluster = the DBSCAN and
+#   detector benchmarks only; runtime = bench_scale, bench_classify, bench_track; million = the 1M-point DBSCAN against scikit-learn on all cores; train = the classifier's
 #   training on the GPU, weights in $OUT/r/weights)
 set -uo pipefail
 part=${1:-all}
@@ -26,6 +26,11 @@ if [[ $part == bench || $part == all ]]; then
   run sim python3 benchmarks/bench_sim.py --device cuda:0 --drones 150,500,15000 --json "$res/sim_cuda.json"
   run scale python3 benchmarks/bench_scale.py --device cuda:0 --json "$res/scale_cuda.json" --plot "$res/scale_cuda.png"
   run classify python3 benchmarks/bench_classify.py --device cuda:0 --clusters 500,15000 --json "$res/classify_cuda.json"
+fi
+if [[ $part == runtime ]]; then
+  run scale python3 benchmarks/bench_scale.py --device cuda:0 --json "$res/scale_cuda.json" --plot "$res/scale_cuda.png"
+  run classify python3 benchmarks/bench_classify.py --device cuda:0 --clusters 500,15000 --json "$res/classify_cuda.json"
+  run track python3 benchmarks/bench_track.py --sizes 500 5000 15000 --device cuda:0 --json "$res/track_host.json"
 fi
 if [[ $part == million ]]; then
   run million python3 benchmarks/bench_cluster.py --device cuda:0 --drones 10000 --graph --baseline-max-points 1100000 --json "$res/cluster_1m_cuda.json"

@@ -218,6 +218,13 @@ class StreamedRunner:
         self.stats = RuntimeStats(mode=mode)
         self._handoff = _Handoff()
 
+    def _cuda_device(self):
+        """The Warp device of a CUDA pipeline (None on the CPU)."""
+        from liswarm.device import init_warp
+
+        device = init_warp().get_device(str(self.pipeline.device))
+        return device if device.is_cuda else None
+
     def _finish(self, frame, detection):
         """The host stages of ``pipeline.step`` on a detection made by the device thread."""
         pipeline = self.pipeline
@@ -255,6 +262,8 @@ class StreamedRunner:
         graphs = getattr(self.work, "graphs", None)
         captures0, replays0 = (graphs.captures, graphs.replays) if graphs is not None else (0, 0)
         stats.frames, stats.graph_captures, stats.graph_replays, t0 = 0, 0, 0, time.perf_counter()
+        device = self._cuda_device()
+        current = device.stream if device is not None else None
         feeder.start()
         worker.start()
         try:
@@ -267,7 +276,13 @@ class StreamedRunner:
                 frame, detection, held = item
                 try:
                     with self.device_lock.shared():
-                        result = self._finish(frame, detection)
+                        try:
+                            result = self._finish(frame, detection)
+                        finally:
+                            # the detection's device arrays are freed here, under the lock: a
+                            # free from this thread while the device thread captures a graph
+                            # (after buffers grew) breaks the capture (CUDA error 906)
+                            item = frame = detection = None
                 finally:
                     if held is not None:
                         ring.release(held)
@@ -279,6 +294,11 @@ class StreamedRunner:
             stop.set()
             worker.join(timeout=10.0)
             feeder.join(timeout=10.0)
+            if current is not None and device.stream is not current:
+                # the device thread switches the device's current stream (one per device, not
+                # per thread) to its own while it captures; a run cut short inside that must not
+                # leave it there: the stream dies with this runner
+                device.set_stream(current, sync=False)
             if worker.is_alive() or feeder.is_alive():
                 self.ring = None  # a thread is stuck in a stage: never reuse slots it may hold
             else:
