@@ -155,3 +155,23 @@ def test_show_scenes_in_the_training_set():
     # lone-target scenes alone, as before
     plain = build_dataset(7, 1, targets_per_scene=4, frame_counts=(1,))
     assert (plain.scene == 0).all() and len(plain) > 0
+
+
+def test_band_report_scores_each_band_like_counting_by_hand(rng):
+    from types import SimpleNamespace
+
+    from liswarm.recognition.evaluate import POINT_BANDS, band_report
+
+    n = 400
+    samples = SimpleNamespace(range_m=rng.uniform(5, 260, n), point_total=rng.integers(0, 40, n))
+    data = SimpleNamespace(label=rng.integers(0, 2, n), speed=rng.uniform(0, 20, n), samples=samples,
+                           frames_wanted=rng.choice([1, 3, 5, 10], n))
+    pred = np.where(rng.random(n) < 0.8, data.label, 1 - data.label)
+    known = samples.point_total >= 3
+    report = band_report(pred, data, known)
+    for band, (lo, hi) in POINT_BANDS.items():
+        sel = known & (samples.point_total >= lo) & (samples.point_total < hi)
+        assert report["points"][band] == pytest.approx((pred[sel] == data.label[sel]).mean())
+        assert report["detail"]["points"][band]["unknown"] == int(((samples.point_total >= lo) & (samples.point_total < hi) & ~known).sum())
+    far = known & (samples.range_m >= 100) & (samples.range_m < 200) & (data.frames_wanted == 10)
+    assert report["range_by_frames"]["10"]["100-200"] == pytest.approx((pred[far] == data.label[far]).mean())

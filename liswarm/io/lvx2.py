@@ -47,7 +47,6 @@ def write_lvx2(path, frames: Iterable[Frame], *, lidar_id: int = 0xC0A8_0164, de
         f.write(_device_info(lidar_id, device_type))
         frame_index = 0
         pending: list[tuple[np.ndarray, np.ndarray]] = []  # (times ns, points) not yet written
-        current_bin = None
         for frame in frames:
             if not isinstance(frame, Frame):
                 raise InputError(f"write_lvx2: expected Frame objects, got {type(frame).__name__}")

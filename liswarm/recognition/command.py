@@ -82,6 +82,7 @@ def _table(results: dict):
     table.add_column("unknown", justify="right")  # below unknown_below_points: left out of accuracy
     rows = [("frames", k) for k in ("1", "3", "5", "10")] + [("range", b) for b in ("<50", "50-100", "100-200", ">200")]
     rows += [("speed", b) for b in ("static", "0-5", "5-10", "10-20")]
+    rows += [("points", b) for b in ("<6", "6-9", "10-19", "20+") if b in results["nn"].get("points", {})]
     fmt = lambda v: "-" if v is None else f"{100 * v:.2f}"  # noqa: E731
     detail = results["nn"]["detail"]
     for group, band in rows:

@@ -9,10 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["RANGE_BANDS", "SPEED_BANDS", "band_report", "score"]
+__all__ = ["POINT_BANDS", "RANGE_BANDS", "SPEED_BANDS", "band_report", "score"]
 
 RANGE_BANDS = {"<50": (0.0, 50.0), "50-100": (50.0, 100.0), "100-200": (100.0, 200.0), ">200": (200.0, np.inf)}
 SPEED_BANDS = {"static": (0.0, 0.05), "0-5": (0.05, 5.0), "5-10": (5.0, 10.0), "10-20": (10.0, np.inf)}
+# points accumulated: what a range band's accuracy comes down to (a far band holds more of the
+# few-point samples, whatever the frames)
+POINT_BANDS = {"<6": (0, 6), "6-9": (6, 10), "10-19": (10, 20), "20+": (20, np.inf)}
 
 
 def score(pred: np.ndarray, truth: np.ndarray) -> dict:
@@ -35,7 +38,8 @@ def band_report(pred: np.ndarray, data, known: np.ndarray) -> dict:
     """Scores overall and per band; ``pred`` [S] class index, ``known`` [S] bool (not "unknown").
 
     Returns ``{"overall": acc, "frames": {k: acc}, "range": {band: acc}, "speed": {band: acc},
-    "range_by_frames": {k: {band: acc}}, "detail": {group: {band: score dict + unknown}}}``
+    "points": {band: acc}, "range_by_frames": {k: {band: acc}}, "detail": {group: {band: score
+    dict + unknown}}}``
     (``detail["range_by_frames"][k][band]`` likewise).
     """
     truth = data.label
@@ -44,6 +48,8 @@ def band_report(pred: np.ndarray, data, known: np.ndarray) -> dict:
         "frames": {str(k): data.frames_wanted == k for k in np.unique(data.frames_wanted)},
         "range": {b: (rng_m >= lo) & (rng_m < hi) for b, (lo, hi) in RANGE_BANDS.items()},
         "speed": {b: (data.speed >= lo) & (data.speed < hi) for b, (lo, hi) in SPEED_BANDS.items()},
+        "points": {b: (data.samples.point_total >= lo) & (data.samples.point_total < hi)
+                   for b, (lo, hi) in POINT_BANDS.items()},
     }
     out = {"overall": score(pred[known], truth[known])["accuracy"], "detail": {}}
     for group, bands in groups.items():

@@ -101,6 +101,13 @@ def global_descriptors(points, mask, has_refl, point_total, range_m, frames, vel
     v = velocity.float()
     v_r, v_l = c[:, 0] * v[:, 0] + s[:, 0] * v[:, 1], -s[:, 0] * v[:, 0] + c[:, 0] * v[:, 1]
     speed = torch.linalg.vector_norm(v, dim=1)
+    heading = []  # both heading extents from one pass, made on first use
+
+    def heading_extent(i):
+        if not heading:
+            heading.extend(_heading_extents(xyz, mask, v_r, v_l))
+        return heading[i]
+
     table = {
         "log_point_total": lambda: torch.log1p(total) / math.log(1000.0),
         "range_100m": lambda: range_m.float() / 100.0,
@@ -118,8 +125,8 @@ def global_descriptors(points, mask, has_refl, point_total, range_m, frames, vel
         "extent_lateral": lambda: view_ext[:, 1],
         "extent_vertical": lambda: view_ext[:, 2],
         "angular_extent_10mrad": lambda: torch.maximum(view_ext[:, 1], view_ext[:, 2]) / rng / 0.01,
-        "extent_along_heading": lambda: _heading_extents(xyz, mask, v_r, v_l)[0],
-        "extent_across_heading": lambda: _heading_extents(xyz, mask, v_r, v_l)[1],
+        "extent_along_heading": lambda: heading_extent(0),
+        "extent_across_heading": lambda: heading_extent(1),
         "speed_radial_10mps": lambda: v_r.abs() / 10.0,
         "speed_lateral_10mps": lambda: v_l.abs() / 10.0,
         "speed_vertical_10mps": lambda: v[:, 2].abs() / 10.0,
