@@ -185,7 +185,7 @@ def measure_pipeline(frames, *, device: str, config: Config, warmup: int):
         "confirmed_tracks_last_frame": int(sum(t.state == "confirmed" for t in last.tracks)),
         "points_clustered_last_frame": int(last.points_clustered),
         # clusters of the last frame that kept a settled label (the network ran on the rest)
-        "settled_share_last_frame": pipeline.settled.reused / max(len(last.detections.points), 1),
+        "settled_share_last_frame": pipeline.settled.reused / max(pipeline.settled.clusters, 1),
     }
 
 

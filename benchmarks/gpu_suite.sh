@@ -24,12 +24,12 @@ if [[ $part == bench || $part == cluster || $part == all ]]; then
 fi
 if [[ $part == bench || $part == all ]]; then
   run sim python3 benchmarks/bench_sim.py --device cuda:0 --drones 150,500,15000 --json "$res/sim_cuda.json"
+fi
+if [[ $part == bench || $part == runtime || $part == all ]]; then
   run scale python3 benchmarks/bench_scale.py --device cuda:0 --json "$res/scale_cuda.json" --plot "$res/scale_cuda.png"
   run classify python3 benchmarks/bench_classify.py --device cuda:0 --clusters 500,15000 --json "$res/classify_cuda.json"
 fi
 if [[ $part == runtime ]]; then
-  run scale python3 benchmarks/bench_scale.py --device cuda:0 --json "$res/scale_cuda.json" --plot "$res/scale_cuda.png"
-  run classify python3 benchmarks/bench_classify.py --device cuda:0 --clusters 500,15000 --json "$res/classify_cuda.json"
   run track python3 benchmarks/bench_track.py --sizes 500 5000 15000 --device cuda:0 --json "$res/track_host.json"
 fi
 if [[ $part == million ]]; then

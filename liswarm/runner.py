@@ -199,20 +199,24 @@ def _label_counts(hyps: np.ndarray, labels: np.ndarray) -> dict:
     the offline table decides; a track whose vote changes is not counted as both)."""
     if not len(hyps):
         return {"drones": 0, "birds": 0}
-    _, inv = np.unique(hyps[:, 1], return_inverse=True)
+    bird, _ = _bird_majority(hyps[:, 1], labels)
+    return {"drones": int(np.sum(~bird)), "birds": int(np.sum(bird))}
+
+
+def _bird_majority(track_ids: np.ndarray, labels: np.ndarray):
+    """(whether "bird" holds more than half of each track's rows [T], track of each row [N])."""
+    _, inv = np.unique(track_ids, return_inverse=True)
     bird_share = np.bincount(inv, weights=(np.asarray(labels).astype(str) == "bird").astype(float)) / np.bincount(inv)
-    return {"drones": int(np.sum(bird_share <= 0.5)), "birds": int(np.sum(bird_share > 0.5))}
+    return bird_share > 0.5, inv
 
 
 def _offline_tracks(tracker) -> dict:
     """The tracker's whole-run table (``fill_gaps``), bird tracks (by majority label) left out."""
     table = tracker.table(fill_gaps=True)
     ids = np.asarray(table["track_id"]).astype(np.int64)
-    bird = np.asarray(table["label"]).astype(str) == "bird"
     if len(ids):
-        uid, inv = np.unique(ids, return_inverse=True)
-        bird_share = np.bincount(inv, weights=bird.astype(float)) / np.bincount(inv)
-        keep = bird_share[inv] <= 0.5
+        bird, inv = _bird_majority(ids, table["label"])
+        keep = ~bird[inv]
     else:
         keep = np.zeros(0, bool)
     return {k: np.asarray(v)[keep] for k, v in table.items()}

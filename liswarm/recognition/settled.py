@@ -35,7 +35,8 @@ class SettledLabels:
     def __init__(self, config, depth: int):
         self.config = config
         self._frames = deque(maxlen=max(int(depth), 1))  # per past frame: (labels, scores, streak, phase)
-        self.reused = 0  # clusters of the last frame that kept a settled label
+        self.reused = 0  # clusters of the last frame that kept a settled label …
+        self.clusters = 0  # … of this many
 
     def reset(self):
         self._frames.clear()
@@ -79,5 +80,5 @@ class SettledLabels:
         # spread their rechecks over the period
         phase = np.where(streak > 1, prev_phase, np.arange(n) % recheck)
         self._frames.append((labels, scores, streak, phase))
-        self.reused = int(reuse.sum())
+        self.reused, self.clusters = int(reuse.sum()), n
         return labels, scores

@@ -190,14 +190,10 @@ class FaultDetector:
             del self._free[-len(new):]
             self._reset(taken)
             self._born_t[taken] = t
-            new_ids = ids[new]
-            if len(self._known_ids) and new_ids.min() <= self._known_ids[-1] or np.any(np.diff(new_ids) < 0):
-                order = np.argsort(np.concatenate([self._known_ids, new_ids]), kind="stable")
-                self._known_ids = np.concatenate([self._known_ids, new_ids])[order]
-                self._known_rows = np.concatenate([self._known_rows, taken])[order]
-            else:  # the tracker's ids only grow: append
-                self._known_ids = np.concatenate([self._known_ids, new_ids])
-                self._known_rows = np.concatenate([self._known_rows, taken])
+            order = np.argsort(ids[new])
+            at = np.searchsorted(self._known_ids, ids[new][order])  # keeps the ids sorted
+            self._known_ids = np.insert(self._known_ids, at, ids[new][order])
+            self._known_rows = np.insert(self._known_rows, at, taken[order])
             where = np.searchsorted(self._known_ids, ids)
         rows = self._known_rows[where]
         if len(new) and self._slots is None:
