@@ -4,7 +4,7 @@
 # logs in $OUT/results.tar.gz (the device tool brings back at most 8 files).
 #   usage: bash benchmarks/gpu_suite.sh PART   (PART = tests | cluster | bench | runtime | eval | million | train; cluster = the DBSCAN and
 #   detector benchmarks only; runtime = bench_scale, bench_classify, bench_track; million = the 1M-point DBSCAN against scikit-learn on all cores; train = the classifier's
-#   training on the GPU, weights in $OUT/r/weights)
+#   training on the GPU (SCENES, EPOCHS, WIDTHS, SEED, INIT: weights to start from), weights in $OUT/r/weights)
 set -uo pipefail
 part=${1:-all}
 export PYTHONPATH=/root/warp-site:/tmp/site PYTHONUNBUFFERED=1
@@ -36,7 +36,7 @@ if [[ $part == million ]]; then
   run million python3 benchmarks/bench_cluster.py --device cuda:0 --drones 10000 --graph --baseline-max-points 1100000 --json "$res/cluster_1m_cuda.json"
 fi
 if [[ $part == train ]]; then
-  run train python3 -m liswarm.recognition.train --out "$res/weights" --device cuda:0 --scenes "${SCENES:-800}" --epochs "${EPOCHS:-16}" --threads 0
+  run train python3 -P -m liswarm.recognition.train --out "$res/weights" --device cuda:0 --scenes "${SCENES:-800}" --epochs "${EPOCHS:-16}" --widths "${WIDTHS:-32,64,128}" --seed "${SEED:-0}" ${INIT:+--init "$INIT"} --threads 0
 fi
 if [[ $part == eval || $part == all ]]; then
   LIMIT=420 run show python3 benchmarks/eval_show.py --device cuda:0 --seconds 30 --fault-free-seconds 120 --rmse-seconds 5 --json "$res/show_cuda.json"

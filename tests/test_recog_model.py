@@ -120,7 +120,7 @@ def test_headless_training_entry_point(tmp_path):
     assert run.returncode == 0, run.stderr[-2000:]
     assert "wrote" in run.stdout
     clf = Classifier.load(tmp_path / "pointnet.safetensors")
-    assert clf.meta["train_scenes"] == 1 and clf.meta["widths"] == [8, 16]
+    assert clf.meta["train_scenes"] == 1 and clf.meta["widths"] == [8, 16] and clf.meta["train_seeds"] == [0]
     bad = subprocess.run([sys.executable, "-c", _NO_CLI, "--out", str(tmp_path), "--scenes", "0"], capture_output=True, text=True)
     assert bad.returncode == 2 and "scenes" in bad.stderr
 
@@ -155,6 +155,9 @@ def test_show_scenes_in_the_training_set():
     # lone-target scenes alone, as before
     plain = build_dataset(7, 1, targets_per_scene=4, frame_counts=(1,))
     assert (plain.scene == 0).all() and len(plain) > 0
+    # the objects' true reflectivity rides along (analysis only), within the simulator's clip range
+    for d in (data, plain):
+        assert len(d.reflectivity) == len(d) and ((d.reflectivity >= 5) & (d.reflectivity <= 120)).all()
 
 
 def test_band_report_scores_each_band_like_counting_by_hand(rng):
@@ -175,3 +178,67 @@ def test_band_report_scores_each_band_like_counting_by_hand(rng):
         assert report["detail"]["points"][band]["unknown"] == int(((samples.point_total >= lo) & (samples.point_total < hi) & ~known).sum())
     far = known & (samples.range_m >= 100) & (samples.range_m < 200) & (data.frames_wanted == 10)
     assert report["range_by_frames"]["10"]["100-200"] == pytest.approx((pred[far] == data.label[far]).mean())
+
+
+def test_heading_extent_against_projecting_by_hand(rng):
+    from liswarm.recognition.evaluate import heading_extent
+
+    sets = [rng.normal(0, 1, (k, 4)) + [60, 10, 5, 40] for k in (1, 5, 40, 70)]
+    s = pad_point_sets(sets, 64)
+    s.velocity = np.array([[3, 4, 1], [0.1, 0.2, 5], [-2, 1, 0], [0, -7, 0]], np.float32)  # 2nd: too slow horizontally
+    ext = heading_extent(s)
+    assert ext[0] == 0.0 and np.isnan(ext[1])
+    for i in (2, 3):
+        p = s.points[i, : s.counts[i], :2].astype(np.float64)
+        u = s.velocity[i, :2] / np.linalg.norm(s.velocity[i, :2])
+        assert ext[i] == pytest.approx(np.ptp(p @ u))
+
+
+def test_motion_compensation_removes_the_smear_of_fast_targets():
+    # 10 frames of a target at 12-20 m/s streak 11-18 m plain; compensated they keep about its size
+    from liswarm.recognition.dataset import build_dataset
+    from liswarm.recognition.evaluate import heading_extent
+
+    kw = dict(targets_per_scene=4, frame_counts=(10,), ranges=(10.0, 60.0), speeds=(12.0, 20.0))
+    mc = build_dataset(11, 2, **kw)
+    plain = build_dataset(11, 2, motion_compensation=False, **kw)
+    ext_mc, ext_plain = heading_extent(mc.samples), heading_extent(plain.samples)
+    fast_mc = (mc.speed >= 12) & np.isfinite(ext_mc) & (mc.samples.frames == 10)
+    fast_plain = (plain.speed >= 12) & np.isfinite(ext_plain) & (plain.samples.frames == 10)
+    assert fast_mc.sum() >= 10 and fast_plain.sum() >= 10
+    assert np.median(ext_plain[fast_plain]) > 8.0
+    assert np.median(ext_mc[fast_mc]) < 2.0
+
+
+def test_eval_classifier_reports_motion_compensation(tmp_path):
+    import json
+
+    from liswarm.cli import main
+
+    out = tmp_path / "e.json"
+    args = ["eval-classifier", "--json", str(out), "--scenes", "1", "--targets", "6", "--train-scenes", "1", "--seed", "5",
+            "--no-downsampling"]
+    assert main(args) == 0
+    res = json.loads(out.read_text())
+    m = res["motion_compensation"]
+    assert m["with"] == res["nn"]["overall"] and m["without"] == m["report"]["overall"]
+    assert m["gain_points"] == pytest.approx(100 * (m["with"] - m["without"]))
+    assert set(m["along_heading_m"]) == {"static", "0-5", "5-10", "10-20"} and m["along_heading_m"]["static"]["with"] is None
+    assert m["plain_weights"] == "the weights under test"
+    assert main(args + ["--plain-weights", str(tmp_path / "missing.safetensors")]) == 2
+
+
+def test_fine_tuning_keeps_every_training_seed(tmp_path):
+    from liswarm.errors import InputError
+    from liswarm.recognition.command import eval_classifier
+    from liswarm.recognition.train import train_to_folder
+
+    kw = dict(scenes=1, targets=3, epochs=1, widths=(8, 16), hidden=8, log=lambda s: None)
+    first = train_to_folder(tmp_path / "a", seed=2, **kw)
+    second = train_to_folder(tmp_path / "b", seed=3, init=first, **kw)
+    meta = Classifier.load(second).meta
+    assert meta["train_seeds"] == [2, 3] and meta["train_scenes_total"] == 2
+    # the scenes of the first seed are not fresh for the fine-tuned weights either
+    with pytest.raises(InputError, match="training seed"):
+        eval_classifier(weights=second, json=tmp_path / "e.json", scenes=1, targets=1, seed=2, train_scenes=1,
+                        segment="truth", downsampling=False, motion=False, device="cpu")

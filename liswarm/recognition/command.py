@@ -48,6 +48,7 @@ def train(
     widths: str = typer.Option(",".join(map(str, DEFAULT_WIDTHS)), help="Conv1D widths, e.g. 64,128,256 (paper-sized)."),
     hidden: int = typer.Option(DEFAULT_HIDDEN, help="Width of the MLP head."),
     show_every: int = typer.Option(DEFAULT_SHOW_EVERY, help="Every this many scenes a small drone show (0 = none)."),
+    motion_compensation: bool = typer.Option(True, help="Accumulate the samples motion-compensated (the pipeline's default)."),
 ):
     """Train the drone/bird PointNet on simulated scenes and write its weights."""
     from functools import partial
@@ -65,7 +66,7 @@ def train(
         torch.set_num_threads(threads)
     train_to_folder(out, scenes=scenes, targets=targets, epochs=epochs, seed=seed, device=device,
                     widths=layer_widths, hidden=hidden, alpha_features=alpha_features, init=init, show_every=show_every,
-                    log=typer.echo,
+                    motion_compensation=motion_compensation, log=typer.echo,
                     progress=partial(progress, description="simulating training scenes"))
 
 
@@ -73,7 +74,7 @@ def _table(results: dict):
     from rich.console import Console
     from rich.table import Table
 
-    models = [m for m, r in results.items() if isinstance(r, dict) and "frames" in r]
+    models = [m for m, r in results.items() if isinstance(r, dict) and "detail" in r]  # the classifiers
     table = Table(title="drone vs bird accuracy [%] (fresh simulated scenes)")
     table.add_column("band")
     for m in models:
@@ -111,6 +112,12 @@ def eval_classifier(
     train_scenes: int = typer.Option(60, help="Scenes (training seed) to fit the kNN/SVM/RF baselines on."),
     segment: str = typer.Option("truth", help="Segment objects by 'truth' ids or by 'dbscan' (as the pipeline)."),
     downsampling: bool = typer.Option(True, help="Also measure the cost of distance-aware downsampling."),
+    motion: bool = typer.Option(True, help="Also measure motion-compensated against plain accumulation."),
+    plain_weights: Path = typer.Option(
+        None, "--plain-weights",
+        help="Weights trained on plain accumulation (liswarm train --no-motion-compensation) to score the plain samples; "
+             "default: the weights under test.",
+    ),
     device: str = typer.Option("cpu", help="Device of the network: cpu or cuda:0."),
 ):
     """Evaluate the NN and the kNN/SVM/RF baselines by range, speed and frames accumulated."""
@@ -125,8 +132,8 @@ def eval_classifier(
         raise InputError(f"--segment: unknown value {segment!r} (valid: truth, dbscan)")
     clf = Classifier.load(weights, device=device)
     train_seed = clf.meta.get("train_seed", TRAIN_SEED)
-    if seed == train_seed:
-        raise InputError(f"--seed: {seed} is the training seed of these weights; evaluate on fresh scenes")
+    if seed in clf.meta.get("train_seeds", [train_seed]):
+        raise InputError(f"--seed: {seed} is a training seed of these weights; evaluate on fresh scenes")
     test = _dataset(seed, scenes, targets, "simulating test scenes", segment=segment)
     known = test.samples.point_total >= clf.unknown_below_points
     index = {c: i for i, c in enumerate(CLASSES)}
@@ -142,6 +149,10 @@ def eval_classifier(
         results[name] = band_report(predict_baseline(models[name], feats), test, known)
     if downsampling:
         results["downsampling"] = _downsampling_cost(clf, seed, scenes, targets, segment, results["nn"])
+    if motion:
+        plain_clf = clf if plain_weights is None else Classifier.load(plain_weights, device=device)
+        results["motion_compensation"] = _motion_compensation_effect(
+            clf, plain_clf, test, seed, scenes, targets, segment, results["nn"], plain_weights=plain_weights)
     results["meta"] = {
         "seed": seed, "train_seed": train_seed, "scenes": scenes, "samples": len(test), "segment": segment,
         "unknown": int((~known).sum()), "unknown_below_points": clf.unknown_below_points,
@@ -153,6 +164,11 @@ def eval_classifier(
         # (no backslashes inside f-string expressions: Python 3.11 rejects them)
         text = d.get("note") or "accuracy {:.4f} with vs {:.4f} without".format(d["with"], d["without"])
         typer.echo(f"downsampling: {text}")
+    if "motion_compensation" in results:
+        m = results["motion_compensation"]
+        smear = m["along_heading_m"]["10-20"]
+        typer.echo("motion compensation: accuracy {:.4f} with vs {:.4f} plain; 10-frame samples at 10-20 m/s span "
+                   "{} m along the heading with vs {} m plain (median)".format(m["with"], m["without"], smear["with"], smear["without"]))
     json = Path(json)
     json.parent.mkdir(parents=True, exist_ok=True)
     json.write_text(_json.dumps(results, indent=1))
@@ -179,3 +195,44 @@ def _downsampling_cost(clf, seed, scenes, targets, segment, plain: dict) -> dict
     index = {c: i for i, c in enumerate(CLASSES)}
     rep = band_report(np.array([index.get(s, -1) for s in labels]), test, known)
     return {"with": rep["overall"], "without": plain["overall"], "cost_points": 100 * (plain["overall"] - rep["overall"]), "report": rep}
+
+
+def _motion_compensation_effect(clf, plain_clf, test, seed, scenes, targets, segment, compensated: dict, *,
+                                plain_weights=None) -> dict:
+    """The same scenes accumulated without motion compensation: the NN's accuracy (``plain_clf``)
+    and the smear, the median extent along the heading of the moving 10-frame samples, by speed band.
+
+    ``test`` is the compensated dataset of ``seed`` (``compensated`` its report); the plain one is
+    simulated again from the same seed, so both hold the same objects and frames.
+    """
+    import numpy as np
+
+    from liswarm.recognition.classifier import CLASSES
+    from liswarm.recognition.evaluate import SPEED_BANDS, band_report, heading_extent
+
+    plain = _dataset(seed, scenes, targets, "simulating plain-accumulation test scenes", segment=segment,
+                     motion_compensation=False)
+    known = plain.samples.point_total >= plain_clf.unknown_below_points
+    labels, _ = plain_clf.predict(plain.samples)
+    index = {c: i for i, c in enumerate(CLASSES)}
+    rep = band_report(np.array([index.get(s, -1) for s in labels]), plain, known)
+
+    def smear(data):
+        ext = heading_extent(data.samples)
+        ten = data.frames_wanted == 10
+        out = {}
+        for band, (lo, hi) in SPEED_BANDS.items():
+            e = ext[ten & (data.speed >= lo) & (data.speed < hi) & np.isfinite(ext)]
+            out[band] = round(float(np.median(e)), 3) if len(e) else None
+        return out
+
+    with_mc, without = smear(test), smear(plain)
+    return {
+        "with": compensated["overall"], "without": rep["overall"],
+        "gain_points": 100 * (compensated["overall"] - rep["overall"]),
+        "speed": {b: {"with": compensated["speed"][b], "without": rep["speed"][b]} for b in SPEED_BANDS},
+        "frames": {k: {"with": compensated["frames"].get(k), "without": rep["frames"][k]} for k in rep["frames"]},
+        "along_heading_m": {b: {"with": with_mc[b], "without": without[b]} for b in SPEED_BANDS},
+        "plain_weights": str(plain_weights or "the weights under test"),
+        "report": rep,
+    }

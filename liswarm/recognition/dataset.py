@@ -43,6 +43,8 @@ class Dataset:
         scene: int32 [S], scene index (samples of one scene are correlated).
         frames_wanted: int32 [S], frame count asked of the accumulator (1, 3, 5, 10); fewer
             are used when the object was missed in a frame (``samples.frames``).
+        reflectivity: float32 [S], the object's true mean reflectivity (Livox 0-255), or None;
+            for analysis only (what an observer knowing it could do), never a model input.
     """
 
     samples: ClusterSamples
@@ -51,6 +53,7 @@ class Dataset:
     span: np.ndarray
     scene: np.ndarray
     frames_wanted: np.ndarray
+    reflectivity: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.label)
@@ -58,7 +61,7 @@ class Dataset:
     def subset(self, index) -> Dataset:
         return Dataset(
             self.samples.subset(index), self.label[index], self.speed[index], self.span[index], self.scene[index],
-            self.frames_wanted[index],
+            self.frames_wanted[index], None if self.reflectivity is None else self.reflectivity[index],
         )
 
     @staticmethod
@@ -68,6 +71,7 @@ class Dataset:
             ClusterSamples.concatenate([p.samples for p in parts]), cat([p.label for p in parts]),
             cat([p.speed for p in parts]), cat([p.span for p in parts]), cat([p.scene for p in parts]),
             cat([p.frames_wanted for p in parts]),
+            None if any(p.reflectivity is None for p in parts) else cat([p.reflectivity for p in parts]),
         )
 
 
@@ -183,7 +187,7 @@ def cluster_owners(labels: np.ndarray, truth: np.ndarray, count: int) -> np.ndar
 
 
 def _target_scene(rng, sensor, count, seconds, ranges, speeds, device):
-    """(simulation, kind [ids] 0 drone / 1 bird, speed [ids], span [ids]) of lone targets."""
+    """(simulation, kind [ids] 0 drone / 1 bird, speed [ids], span [ids], reflectivity [ids]) of lone targets."""
     from liswarm.sim import simulate_targets
 
     targets = draw_targets(rng, sensor, count, seconds=seconds, ranges=ranges, speeds=speeds)
@@ -192,7 +196,9 @@ def _target_scene(rng, sensor, count, seconds, ranges, speeds, device):
     kinds = np.array([1 if t.kind == "bird" else 0 for t in targets])
     spd = np.array([np.linalg.norm(t.velocity) for t in targets], np.float32)
     span = np.array([t.span_m for t in targets], np.float32)
-    return sim, kinds, spd, span
+    refl = np.zeros(len(targets), np.float32)
+    refl[np.asarray(sim.objects["object_id"], np.int64)] = np.asarray(sim.objects["reflectivity"], np.float32)
+    return sim, kinds, spd, span, refl
 
 
 SHOW_DRONES, SHOW_BIRDS = 40, 8
@@ -200,7 +206,7 @@ SHOW_NEAR_M = (30.0, 180.0)  # the show's near edge is drawn in this band; it sp
 
 
 def _show_scene(rng, sensor, seconds, device):
-    """The same four arrays for a small drone show (by object id; -1 for debris)."""
+    """The same five arrays for a small drone show (by object id; -1 for debris)."""
     from liswarm.sim import ScenarioConfig, simulate
 
     near = float(rng.uniform(*SHOW_NEAR_M))
@@ -214,10 +220,12 @@ def _show_scene(rng, sensor, seconds, device):
     kinds[ids] = np.where(kind_names == "drone", 0, np.where(kind_names == "bird", 1, -1))
     span = np.zeros(size, np.float32)
     span[ids] = np.asarray(objects["span_m"], np.float32)
+    refl = np.zeros(size, np.float32)
+    refl[ids] = np.asarray(objects["reflectivity"], np.float32)
     # mean speed over the scene (formations move, transition and hold)
     spd = np.zeros(size, np.float32)
     spd[ids] = np.linalg.norm(sim.positions_at(ids, seconds) - sim.positions_at(ids, 0.0), axis=1) / seconds
-    return sim, kinds, spd, span
+    return sim, kinds, spd, span, refl
 
 
 def build_dataset(
@@ -256,12 +264,12 @@ def build_dataset(
 
     rng = np.random.default_rng(seed)
     sensor = SensorConfig()
-    parts, labels, speeds_out, spans, scene_ids, wanted = [], [], [], [], [], []
+    parts, labels, speeds_out, spans, scene_ids, wanted, refls = [], [], [], [], [], [], []
     for s in (range(scenes) if progress is None else progress(range(scenes), total=scenes)):
         if show_every > 0 and s % show_every == show_every - 1:
-            sim, kinds, spd, span = _show_scene(rng, sensor, seconds, device)
+            sim, kinds, spd, span, refl = _show_scene(rng, sensor, seconds, device)
         else:
-            sim, kinds, spd, span = _target_scene(rng, sensor, targets_per_scene, seconds, ranges, speeds, device)
+            sim, kinds, spd, span, refl = _target_scene(rng, sensor, targets_per_scene, seconds, ranges, speeds, device)
         accs = {
             k: Accumulator(
                 AccumulateConfig(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation, sample_points=sample_points),
@@ -287,10 +295,11 @@ def build_dataset(
                 labels.append(kinds[obj])
                 speeds_out.append(spd[obj])
                 spans.append(span[obj])
+                refls.append(refl[obj])
                 scene_ids.append(np.full(len(idx), s, np.int32))
                 wanted.append(np.full(len(idx), k, np.int32))
     if not parts:
         raise RuntimeError("build_dataset: the simulated scenes gave no samples")
     samples = ClusterSamples.concatenate(parts)
     return Dataset(samples, np.concatenate(labels).astype(np.int64), np.concatenate(speeds_out),
-                   np.concatenate(spans), np.concatenate(scene_ids), np.concatenate(wanted))
+                   np.concatenate(spans), np.concatenate(scene_ids), np.concatenate(wanted), np.concatenate(refls))

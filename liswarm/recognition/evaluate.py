@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["POINT_BANDS", "RANGE_BANDS", "SPEED_BANDS", "band_report", "score"]
+__all__ = ["POINT_BANDS", "RANGE_BANDS", "SPEED_BANDS", "band_report", "heading_extent", "score"]
 
 RANGE_BANDS = {"<50": (0.0, 50.0), "50-100": (50.0, 100.0), "100-200": (100.0, 200.0), ">200": (200.0, np.inf)}
 SPEED_BANDS = {"static": (0.0, 0.05), "0-5": (0.05, 5.0), "5-10": (5.0, 10.0), "10-20": (10.0, np.inf)}
@@ -68,4 +68,24 @@ def band_report(pred: np.ndarray, data, known: np.ndarray) -> dict:
             s["unknown"] = int((fsel & rsel & ~known).sum())
             out["range_by_frames"][k][b] = s["accuracy"]
             out["detail"]["range_by_frames"][k][b] = s
+    return out
+
+
+def heading_extent(samples) -> np.ndarray:
+    """Horizontal extent [m] of each sample's valid points along its estimated heading.
+
+    NaN for a sample slower than the model's ``MOVING_MPS`` (heading unknown) or without points.
+    Without motion compensation a k-frame sample of an object at v m/s streaks about
+    v·(k-1)·0.1 s along its heading: the smear that compensation removes.
+    """
+    from liswarm.recognition.model import MOVING_MPS
+
+    pts = samples.numpy_points()[..., :2].astype(np.float64)
+    counts = np.asarray(samples.counts)
+    v = np.asarray(samples.velocity, np.float64)[:, :2]
+    speed = np.linalg.norm(v, axis=1)
+    out = np.full(len(counts), np.nan)
+    for i in np.flatnonzero((speed > MOVING_MPS) & (counts > 0)):
+        along = pts[i, : counts[i]] @ (v[i] / speed[i])
+        out[i] = along.max() - along.min()
     return out
