@@ -36,7 +36,7 @@ if [[ $part == million ]]; then
   run million python3 benchmarks/bench_cluster.py --device cuda:0 --drones 10000 --graph --baseline-max-points 1100000 --json "$res/cluster_1m_cuda.json"
 fi
 if [[ $part == train ]]; then
-  run train python3 -P -m liswarm.recognition.train --out "$res/weights" --device cuda:0 --scenes "${SCENES:-800}" --epochs "${EPOCHS:-16}" --widths "${WIDTHS:-32,64,128}" --seed "${SEED:-0}" ${INIT:+--init "$INIT"} --threads 0
+  run train python3 -P -m liswarm.recognition.train --out "$res/weights" --device cuda:0 --scenes "${SCENES:-800}" --epochs "${EPOCHS:-16}" --widths "${WIDTHS:-32,64,128}" --seed "${SEED:-0}" --show-every "${SHOW_EVERY:-0}" ${INIT:+--init "$INIT"} --threads 0
 fi
 if [[ $part == eval || $part == all ]]; then
   LIMIT=420 run show python3 benchmarks/eval_show.py --device cuda:0 --seconds 30 --fault-free-seconds 120 --rmse-seconds 5 --json "$res/show_cuda.json"

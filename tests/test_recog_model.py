@@ -242,3 +242,21 @@ def test_fine_tuning_keeps_every_training_seed(tmp_path):
     with pytest.raises(InputError, match="training seed"):
         eval_classifier(weights=second, json=tmp_path / "e.json", scenes=1, targets=1, seed=2, train_scenes=1,
                         segment="truth", downsampling=False, motion=False, device="cpu")
+
+
+def test_show_scenes_are_windows_of_a_whole_show():
+    # a show holds each formation for seconds: scenes from its start would only ever see the first
+    from liswarm.recognition.dataset import _show_scene
+    from liswarm.sim import SensorConfig
+
+    rng = np.random.default_rng(3)
+    seen = set()
+    for _ in range(6):
+        sim, kinds, speed, span, refl, frames = _show_scene(rng, SensorConfig(), 1.5, "cpu")
+        first = next(frames)
+        rest = list(frames)
+        assert len(rest) + 1 == 15 and rest[-1].index == first.index + 14
+        assert first.time_s == pytest.approx(first.index * sim.frame_period_s)
+        seen.add(sim.plan.formation_at(first.time_s))
+        assert (kinds[kinds >= 0] == 0).sum() == 40 and (speed >= 0).all()
+    assert len(seen) >= 3, seen

@@ -8,11 +8,12 @@ pipeline would see it), then fed to the real `Accumulator` once per frame count 
 
 With ``show_every = k`` every k-th scene is a small drone show instead (`liswarm.sim.simulate`:
 formations of drones 1.85 m apart, hovering and moving together, flocks of birds crossing, at
-30-220 m): the pipeline's main use. Without them a training run can learn cues of lone targets
-that do not hold in a formation: one run's weights, at 97 % on lone targets, labelled half the
-drones of a simulated show at 190 m "bird". Weights trained with a show every 4th scene labelled
-98 % of a show's drone detections right (the shipped ones 97 %) but lost a point on lone targets
-and 0.11 of the demo's MOTA (unexplained), so the default stays 0.
+30-220 m): the pipeline's main use. Each is a 1.5 s window at a random time of a 20-40 s show, so
+it may hold any formation or transition. Without shows a training run learns cues of lone targets
+that do not hold in a formation; and show scenes cut from a show's start (as first written) only
+ever held its first formation: weights trained so labelled 98 % of a 3 s show's drones right but
+63 % over the demo's 30 s (its later formations), and cost the demo 0.17 of MOTA. The shipped
+weights use a show every 6th scene.
 """
 
 from __future__ import annotations
@@ -203,15 +204,23 @@ def _target_scene(rng, sensor, count, seconds, ranges, speeds, device):
 
 SHOW_DRONES, SHOW_BIRDS = 40, 8
 SHOW_NEAR_M = (30.0, 180.0)  # the show's near edge is drawn in this band; it spans 40 m
+# a show holds each formation for seconds, so a scene from its start sees only the first one:
+# the scene is a window at a random time of a show this long, which flies every formation
+SHOW_LENGTH_S = (20.0, 40.0)
 
 
 def _show_scene(rng, sensor, seconds, device):
-    """The same five arrays for a small drone show (by object id; -1 for debris)."""
+    """The same five arrays for a small drone show (by object id; -1 for debris), and the frames
+    of the scene: ``seconds`` from a random time of the show (any formation or transition)."""
     from liswarm.sim import ScenarioConfig, simulate
 
     near = float(rng.uniform(*SHOW_NEAR_M))
-    sim = simulate(ScenarioConfig(drones=SHOW_DRONES, birds=SHOW_BIRDS, seconds=seconds, seed=int(rng.integers(2**31)),
+    length = float(rng.uniform(*SHOW_LENGTH_S))
+    sim = simulate(ScenarioConfig(drones=SHOW_DRONES, birds=SHOW_BIRDS, seconds=length, seed=int(rng.integers(2**31)),
                                   distance_m=(near, near + 40.0), faults={}, clutter=False, sensor=sensor), device=device)
+    window = max(1, int(round(seconds / sim.frame_period_s)))
+    start = int(rng.integers(0, max(sim.frame_count - window, 0) + 1))
+    t0, t1 = start * sim.frame_period_s, (start + window) * sim.frame_period_s
     objects = sim.objects
     ids = np.asarray(objects["object_id"], np.int64)
     kind_names = np.asarray(objects["kind"])
@@ -224,8 +233,8 @@ def _show_scene(rng, sensor, seconds, device):
     refl[ids] = np.asarray(objects["reflectivity"], np.float32)
     # mean speed over the scene (formations move, transition and hold)
     spd = np.zeros(size, np.float32)
-    spd[ids] = np.linalg.norm(sim.positions_at(ids, seconds) - sim.positions_at(ids, 0.0), axis=1) / seconds
-    return sim, kinds, spd, span, refl
+    spd[ids] = np.linalg.norm(sim.positions_at(ids, t1) - sim.positions_at(ids, t0), axis=1) / (t1 - t0)
+    return sim, kinds, spd, span, refl, sim.frames(start=start, stop=start + window)
 
 
 def build_dataset(
@@ -267,9 +276,10 @@ def build_dataset(
     parts, labels, speeds_out, spans, scene_ids, wanted, refls = [], [], [], [], [], [], []
     for s in (range(scenes) if progress is None else progress(range(scenes), total=scenes)):
         if show_every > 0 and s % show_every == show_every - 1:
-            sim, kinds, spd, span, refl = _show_scene(rng, sensor, seconds, device)
+            sim, kinds, spd, span, refl, frames = _show_scene(rng, sensor, seconds, device)
         else:
             sim, kinds, spd, span, refl = _target_scene(rng, sensor, targets_per_scene, seconds, ranges, speeds, device)
+            frames = sim.frames()
         accs = {
             k: Accumulator(
                 AccumulateConfig(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation, sample_points=sample_points),
@@ -277,7 +287,7 @@ def build_dataset(
             )
             for k in frame_counts
         }
-        for f, frame in enumerate(sim.frames()):
+        for f, frame in enumerate(frames):
             if downsample is not None:
                 frame = downsample(frame)
             lab, owner = _frame_clusters(frame, segment, eps)

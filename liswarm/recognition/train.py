@@ -23,14 +23,15 @@ import numpy as np
 __all__ = ["TrainResult", "batch_inputs", "main", "train_pointnet", "train_to_folder"]
 
 TRAIN_SEED = 0
-# CPU-sized defaults (one busy core: 4-11 min of simulation, 8-12 min of training); on a GPU more
-# scenes and the paper-sized widths 64,128,256 fit the same time
-DEFAULT_SCENES = 240
+# CPU-sized defaults (the shipped weights: one core of this 2-core machine, 5.5 min of simulation
+# and 16 min of training beside a second run); on a GPU more scenes and the paper-sized widths
+# 64,128,256 fit the same time
+DEFAULT_SCENES = 480
 DEFAULT_TARGETS = 24
 DEFAULT_EPOCHS = 10
 DEFAULT_WIDTHS = (32, 64, 128)
 DEFAULT_HIDDEN = 64
-DEFAULT_SHOW_EVERY = 0  # every k-th training scene a small drone show (see liswarm.recognition.dataset); 0 = none
+DEFAULT_SHOW_EVERY = 6  # every k-th training scene a small drone show (see liswarm.recognition.dataset); 0 = none
 
 
 @dataclass
