@@ -75,8 +75,8 @@ def test_shipped_weights_on_fresh_simulated_scenes():
     assert known.sum() >= 40
     accuracy = (labels == truth)[known & near].mean()
     # the target is 0.99 (measured on 60 fresh scenes: see the eval-classifier report);
-    # on these ~165 samples the shipped weights miss 1 (0.994); 0.98 leaves room for 3 misses and
-    # still fails the first shipped weights (0.964)
+    # on these 175 samples the shipped weights miss 2 (0.989; the previous ones 1); 0.98 leaves
+    # room for 3 misses and still fails the first shipped weights (0.964)
     assert accuracy >= 0.98, f"10-frame accuracy {accuracy:.4f} on {int((known & near).sum())} samples"
 
 
