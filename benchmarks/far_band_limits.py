@@ -52,16 +52,9 @@ def oracle_labels(span, reflectivity, *, use_span=True):
 def lateral_extent(samples) -> np.ndarray:
     """Extent [m] of each sample's points across the line of sight, horizontally (the model's
     ``extent_lateral`` descriptor)."""
-    import torch
+    from liswarm.recognition.train import batch_inputs
 
-    from liswarm.recognition.model import global_descriptors, prepare_points
-
-    centroid = torch.as_tensor(samples.centroid)
-    x, mask, has = prepare_points(torch.as_tensor(samples.numpy_points()), centroid, torch.as_tensor(samples.counts))
-    d = global_descriptors(x, mask, has, torch.as_tensor(samples.point_total), torch.as_tensor(samples.range_m),
-                           torch.as_tensor(samples.frames), torch.as_tensor(samples.velocity), centroid,
-                           names=("extent_lateral",))
-    return d[:, 0].numpy()
+    return batch_inputs(samples, np.arange(len(samples)), names=("extent_lateral",))[2][:, 0].numpy()
 
 
 def evaluate(args) -> dict:

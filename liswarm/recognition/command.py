@@ -35,6 +35,19 @@ def _dataset(seed, scenes, targets, label, segment="truth", downsample=None, mot
     )
 
 
+def _nn_report(clf, data) -> dict:
+    """`band_report` of the network ``clf`` on ``data`` (below ``unknown_below_points``: unknown)."""
+    import numpy as np
+
+    from liswarm.recognition.classifier import CLASSES
+    from liswarm.recognition.evaluate import band_report
+
+    index = {c: i for i, c in enumerate(CLASSES)}
+    labels, _ = clf.predict(data.samples)
+    pred = np.array([index.get(s, -1) for s in labels])
+    return band_report(pred, data, data.samples.point_total >= clf.unknown_below_points)
+
+
 def train(
     out: Path = typer.Option(..., "--out", help="Folder for pointnet.safetensors + pointnet.json."),
     scenes: int = typer.Option(DEFAULT_SCENES, help="Simulated scenes (each 1.5 s)."),
@@ -121,25 +134,21 @@ def eval_classifier(
     device: str = typer.Option("cpu", help="Device of the network: cpu or cuda:0."),
 ):
     """Evaluate the NN and the kNN/SVM/RF baselines by range, speed and frames accumulated."""
-    import numpy as np
-
     from liswarm.recognition.baselines import BASELINES, fit_baselines, predict_baseline
-    from liswarm.recognition.classifier import CLASSES, Classifier
+    from liswarm.recognition.classifier import Classifier
     from liswarm.recognition.evaluate import band_report
     from liswarm.recognition.features import sample_features
+    from liswarm.recognition.train import training_seeds
 
     if segment not in ("truth", "dbscan"):
         raise InputError(f"--segment: unknown value {segment!r} (valid: truth, dbscan)")
     clf = Classifier.load(weights, device=device)
     train_seed = clf.meta.get("train_seed", TRAIN_SEED)
-    if seed in clf.meta.get("train_seeds", [train_seed]):
+    if seed in training_seeds(clf.meta):
         raise InputError(f"--seed: {seed} is a training seed of these weights; evaluate on fresh scenes")
     test = _dataset(seed, scenes, targets, "simulating test scenes", segment=segment)
     known = test.samples.point_total >= clf.unknown_below_points
-    index = {c: i for i, c in enumerate(CLASSES)}
-    labels, _ = clf.predict(test.samples)
-    pred = np.array([index.get(s, -1) for s in labels])
-    results = {"nn": band_report(pred, test, known)}
+    results = {"nn": _nn_report(clf, test)}
     # baselines: fitted on the training seed's scenes (never the test seed), same features
     base = _dataset(train_seed, train_scenes, targets, "simulating baseline training scenes")
     keep = base.samples.point_total >= clf.unknown_below_points
@@ -177,11 +186,6 @@ def eval_classifier(
 
 def _downsampling_cost(clf, seed, scenes, targets, segment, plain: dict) -> dict:
     """NN accuracy on the same scenes with the distance-aware voxel downsampler applied."""
-    import numpy as np
-
-    from liswarm.recognition.classifier import CLASSES
-    from liswarm.recognition.evaluate import band_report
-
     try:
         from liswarm.recognition.dataset import VoxelDownsample
 
@@ -190,10 +194,7 @@ def _downsampling_cost(clf, seed, scenes, targets, segment, plain: dict) -> dict
         return {"note": f"liswarm.stages.downsample not available ({exc})"}
 
     test = _dataset(seed, scenes, targets, "simulating downsampled test scenes", segment=segment, downsample=downsample)
-    known = test.samples.point_total >= clf.unknown_below_points
-    labels, _ = clf.predict(test.samples)
-    index = {c: i for i, c in enumerate(CLASSES)}
-    rep = band_report(np.array([index.get(s, -1) for s in labels]), test, known)
+    rep = _nn_report(clf, test)
     return {"with": rep["overall"], "without": plain["overall"], "cost_points": 100 * (plain["overall"] - rep["overall"]), "report": rep}
 
 
@@ -207,15 +208,11 @@ def _motion_compensation_effect(clf, plain_clf, test, seed, scenes, targets, seg
     """
     import numpy as np
 
-    from liswarm.recognition.classifier import CLASSES
-    from liswarm.recognition.evaluate import SPEED_BANDS, band_report, heading_extent
+    from liswarm.recognition.evaluate import SPEED_BANDS, heading_extent
 
     plain = _dataset(seed, scenes, targets, "simulating plain-accumulation test scenes", segment=segment,
                      motion_compensation=False)
-    known = plain.samples.point_total >= plain_clf.unknown_below_points
-    labels, _ = plain_clf.predict(plain.samples)
-    index = {c: i for i, c in enumerate(CLASSES)}
-    rep = band_report(np.array([index.get(s, -1) for s in labels]), plain, known)
+    rep = _nn_report(plain_clf, plain)
 
     def smear(data):
         ext = heading_extent(data.samples)

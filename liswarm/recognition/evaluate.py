@@ -79,13 +79,9 @@ def heading_extent(samples) -> np.ndarray:
     v·(k-1)·0.1 s along its heading: the smear that compensation removes.
     """
     from liswarm.recognition.model import MOVING_MPS
+    from liswarm.recognition.train import batch_inputs
 
-    pts = samples.numpy_points()[..., :2].astype(np.float64)
-    counts = np.asarray(samples.counts)
-    v = np.asarray(samples.velocity, np.float64)[:, :2]
-    speed = np.linalg.norm(v, axis=1)
-    out = np.full(len(counts), np.nan)
-    for i in np.flatnonzero((speed > MOVING_MPS) & (counts > 0)):
-        along = pts[i, : counts[i]] @ (v[i] / speed[i])
-        out[i] = along.max() - along.min()
-    return out
+    # the network's own descriptor (0 where slow or empty: NaN here, so a median skips them)
+    ext = batch_inputs(samples, np.arange(len(samples)), names=("extent_along_heading",))[2][:, 0].numpy()
+    moving = np.linalg.norm(np.asarray(samples.velocity, np.float64)[:, :2], axis=1) > MOVING_MPS
+    return np.where(moving & (np.asarray(samples.counts) > 0), ext.astype(np.float64), np.nan)

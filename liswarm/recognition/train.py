@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["TrainResult", "batch_inputs", "main", "train_pointnet", "train_to_folder"]
+__all__ = ["TrainResult", "batch_inputs", "main", "train_pointnet", "train_to_folder", "training_seeds"]
 
 TRAIN_SEED = 0
 # CPU-sized defaults (the shipped weights: one core of this 2-core machine, 5.5 min of simulation
@@ -32,6 +32,12 @@ DEFAULT_EPOCHS = 10
 DEFAULT_WIDTHS = (32, 64, 128)
 DEFAULT_HIDDEN = 64
 DEFAULT_SHOW_EVERY = 6  # every k-th training scene a small drone show (see liswarm.recognition.dataset); 0 = none
+
+
+def training_seeds(meta: dict) -> list[int]:
+    """Every seed whose scenes weights with this meta saw (an evaluation must use none of them);
+    a meta from before fine-tuning kept them names its one ``train_seed``."""
+    return [int(x) for x in meta.get("train_seeds", [meta.get("train_seed", TRAIN_SEED)])]
 
 
 @dataclass
@@ -285,8 +291,7 @@ def train_to_folder(
     if show_every < 0:
         raise InputError(f"train: show_every must be >= 0, got {show_every}")
     init_state, init_meta = load_weights(init) if init is not None else (None, {})
-    # every seed whose scenes these weights saw (an evaluation must use none of them)
-    seeds = [int(x) for x in init_meta.get("train_seeds", [init_meta["train_seed"]] if "train_seed" in init_meta else [])]
+    seeds = training_seeds(init_meta) if init is not None else []
     t0 = time.perf_counter()
     data = build_dataset(seed, scenes, targets_per_scene=targets, show_every=show_every, device=device, progress=progress,
                          motion_compensation=motion_compensation)
