@@ -10,7 +10,16 @@ __version__ = "0.1.0"
 from liswarm.errors import InputError
 from liswarm.frame import Frame
 
-__all__ = ["Frame", "InputError", "__version__", "dbscan"]
+__all__ = ["Frame", "InputError", "__version__", "dbscan", "io"]
+
+
+def __getattr__(name: str):
+    """``liswarm.io`` loads on first use (readers and writers; `import liswarm` stays light)."""
+    if name == "io":
+        import importlib
+
+        return importlib.import_module("liswarm.io")
+    raise AttributeError(f"module 'liswarm' has no attribute {name!r}")
 
 
 def dbscan(points, eps: float, min_points: int, *, device=None):

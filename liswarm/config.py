@@ -8,11 +8,24 @@ Each stage owns its own dataclass below (edit only your stage's block).
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from liswarm.checks import FieldChecks
 from liswarm.errors import InputError
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser as the tomli package (a dependency there)
+    import tomli as tomllib
+
+# names the stages' registries accept (tests/test_config.py checks they agree)
+CLUSTER_SPACES = ("metric", "angular")  # liswarm.stages.cluster_space.SPACES
+MOTION_MODELS = ("constant_position", "constant_velocity", "constant_acceleration")  # liswarm.tracking.models
+COSTS = ("mahalanobis", "euclidean")
+# scan pattern models of `SensorConfig.model` (the simulator draws rosette18 only)
+SCAN_PATTERNS = ("rosette18", "avia", "tele15", "mid360")
+MAX_VOXEL_BANDS = 7  # the downsample kernel's band table
 
 __all__ = [
     "AccumulateConfig",
@@ -23,6 +36,8 @@ __all__ = [
     "FaultConfig",
     "PreprocessConfig",
     "RuntimeConfig",
+    "SCAN_PATTERNS",
+    "SensorConfig",
     "TrackConfig",
     "load_config",
     "read_toml",
@@ -49,6 +64,22 @@ class PreprocessConfig:
     height_min_m: float = 2.0  # keep points at least this far above the fitted ground
     seed: int = 0
 
+    def __post_init__(self):
+        c = FieldChecks(self, "preprocess")
+        c.number("reflectivity_min")
+        c.number("reflectivity_max", low=self.reflectivity_min)
+        for name in ("max_range_m", "ground_distance_m", "ground_max_depth_m"):
+            c.number(name, low=0.0, low_open=True)
+        neighbours = c.integer("outlier_min_neighbors", low=0)
+        c.number("outlier_radius_m", low=0.0, low_open=neighbours > 0)  # counting neighbours needs a radius
+        c.flag("ground_enabled")
+        c.integer("ground_iterations", low=1)
+        c.number("ground_min_inlier_fraction", low=0.0, high=1.0)
+        c.number("ground_max_tilt_deg", low=0.0, high=90.0)
+        c.integer("ground_sample_points", low=1)
+        c.number("height_min_m")
+        c.integer("seed", low=0)
+
 
 @dataclass
 class DownsampleConfig:
@@ -57,6 +88,14 @@ class DownsampleConfig:
     enabled: bool = True
     range_steps_m: tuple[float, ...] = (100.0, 150.0)  # band edges
     voxel_sizes_m: tuple[float, ...] = (0.1, 0.075, 0.05)  # one more than edges: near → far
+
+    def __post_init__(self):
+        c = FieldChecks(self, "downsample")
+        c.flag("enabled")
+        edges = c.numbers("range_steps_m", low=0.0, ascending=True)
+        if len(edges) + 1 > MAX_VOXEL_BANDS:
+            c.fail("range_steps_m", f"at most {MAX_VOXEL_BANDS - 1} edges, got {len(edges)}")
+        c.numbers("voxel_sizes_m", one_more_than="range_steps_m", low=0.0, low_open=True)
 
 
 @dataclass
@@ -71,6 +110,14 @@ class ClusterConfig:
     reference_range_m: float = 100.0
     # clusters wider than this are clutter (trees, walls, poles): no drone or bird is that big
     max_extent_m: float = 2.5
+
+    def __post_init__(self):
+        c = FieldChecks(self, "cluster")
+        c.number("eps_m", low=0.0, low_open=True)
+        c.integer("min_points", low=1)
+        c.choice("space", CLUSTER_SPACES)
+        c.number("reference_range_m", low=0.0, low_open=True)
+        c.number("max_extent_m", low=0.0, low_open=True)
 
 
 @dataclass
@@ -90,20 +137,35 @@ class AccumulateConfig:
     gate_max_m: float = 6.0
     sample_points: int = 64  # points per cluster in the padded [C, n, 4] output
 
+    def __post_init__(self):
+        c = FieldChecks(self, "accumulate")
+        c.numbers("range_edges_m", low=0.0, ascending=True)
+        c.numbers("frames", one_more_than="range_edges_m", low=1, integer=True)
+        c.flag("motion_compensation")
+        for name in ("gate_m", "gate_growth_mps", "gate_unknown_speed_mps", "gate_max_m"):
+            c.number(name, low=0.0)
+        c.integer("sample_points", low=1)
+
 
 @dataclass
 class ClassifyConfig:
-    """Drone / bird recognition."""
+    """Drone / bird recognition (the PointNet; points per cluster: ``accumulate.sample_points``)."""
 
-    model: str = "pointnet"  # pointnet | knn | svm | random_forest
     weights: str = ""  # empty: the weights shipped with the package
     unknown_below_points: int = 3
-    sample_points: int = 64  # points per cluster fed to the network
     # a cluster whose predecessor's label held this many confident frames running keeps it without
     # the network (liswarm/recognition/settled.py); 0 = classify every cluster every frame
     settled_frames: int = 5
     settled_score: float = 0.9  # confident: the label's probability at least this
     settled_recheck_frames: int = 10  # a settled label is classified again every this many frames
+
+    def __post_init__(self):
+        c = FieldChecks(self, "classify")
+        c.text("weights")
+        c.integer("unknown_below_points", low=0)
+        c.integer("settled_frames", low=0)
+        c.number("settled_score", low=0.0, high=1.0)
+        c.integer("settled_recheck_frames", low=1)
 
 
 @dataclass
@@ -132,6 +194,22 @@ class TrackConfig:
     clutter_extent_m: float = 0.0  # clusters wider than this, and fragments near them, are clutter (0: off)
     clutter_radius_m: float = 4.0  # … fragments within this distance of a wide cluster
     smoothing_sigma_frames: float = 1.5
+
+    def __post_init__(self):
+        c = FieldChecks(self, "track")
+        c.choice("motion_model", MOTION_MODELS)
+        c.choice("cost", COSTS)
+        for name in ("gate_m", "gate_sigma", "measurement_noise_m", "birth_speed_mps", "swarm_velocity_noise_mps"):
+            c.number(name, low=0.0, low_open=True)
+        c.integer("confirm_hits", low=1)
+        for name in ("max_missed_frames", "tentative_max_missed", "swarm_fresh_frames", "cascade_frames"):
+            c.integer(name, low=0)
+        c.integer("swarm_min_neighbours", low=1)
+        for name in ("process_noise", "swarm_radius_m", "swarm_calm_speed_mps", "new_track_cost",
+                     "clutter_extent_m", "clutter_radius_m", "smoothing_sigma_frames"):
+            c.number(name, low=0.0)
+        c.number("swarm_calm_noise_ratio", low=0.0, high=1.0, low_open=True)
+        c.flag("cascade_refresh")
 
 
 @dataclass
@@ -178,8 +256,29 @@ class FaultConfig:
     split_detections: int = 2  # … and needs this many detections
     sustain_frames: int = 2  # a condition must hold this many consecutive frames (detections, with a plan)
     settle_hits: int = 3  # without plan: a track needs this many detections before its motion is judged
-    noise_m: float = 0.15  # position noise of one detection [m] (keep = track.measurement_noise_m)
+    noise_m: float | None = None  # position noise of one detection [m]; None: track.measurement_noise_m
     neighbour_radius_m: float = 6.0
+
+    def __post_init__(self):
+        c = FieldChecks(self, "faults")
+        # unset, the noise follows the tracker's (`Config` resolves it; alone: TrackConfig's default)
+        self._noise_follows_track = self.noise_m is None
+        if self.noise_m is None:
+            self.noise_m = TrackConfig.measurement_noise_m
+        for name in ("plan_gate_sigma", "evidence_window_s", "drift_max_speed_mps", "fall_speed_mps",
+                     "fall_accel_mps2", "fall_sigma", "fall_window_s", "drift_m", "drift_window_s", "freeze_s",
+                     "noise_m"):
+            c.number(name, low=0.0, low_open=True)
+        for name in ("plan_tie_s", "fall_tolerance_mps", "fall_min_speed_mps", "drift_reclaim_m", "freeze_stop_mps",
+                     "freeze_move_mps", "freeze_lag_m", "vanish_shadow_m", "vanish_neighbour_m", "split_radius_m",
+                     "split_min_separation_m", "split_window_s", "split_drop_m", "neighbour_radius_m"):
+            c.number(name, low=0.0)
+        for name in ("plan_tie_hits", "fall_detections", "freeze_detections", "drift_detections",
+                     "split_detections", "sustain_frames", "settle_hits"):
+            c.integer(name, low=1)
+        c.integer("vanish_frames", low=0)
+        c.number("vanish_miss_probability", low=0.0, high=1.0)
+        c.number("vanish_seen_share", low=0.0, high=1.0)
 
 
 @dataclass
@@ -189,6 +288,45 @@ class RuntimeConfig:
     streamed: bool = True
     ring_size: int = 2
     cuda_graph: bool = True
+
+    def __post_init__(self):
+        c = FieldChecks(self, "runtime")
+        c.flag("streamed")
+        c.integer("ring_size", low=2)
+        c.flag("cuda_graph")
+
+
+@dataclass
+class SensorConfig:
+    """The LiDAR: its scan pattern, its pose and its clock.
+
+    The pose places the sensor in the world (or show-plan) frame: a point ``p`` of a frame (sensor
+    frame: boresight +x, z up) lies at ``R @ p + position`` with ``R = yaw @ pitch @ roll`` (the
+    simulator's convention, `liswarm.sim.SensorConfig.rotation`). A `liswarm simulate` folder
+    fills this section in (its sensor.toml).
+
+    Attributes:
+        model: scan pattern model, one of `SCAN_PATTERNS` ("rosette18": the simulator's 18° rosette).
+        position: sensor origin in the world [m], (x, y, z).
+        yaw_deg: heading of the boresight, counter-clockwise from +x [deg].
+        pitch_deg: tilt of the boresight above the horizon [deg].
+        roll_deg: roll about the boresight [deg].
+        clock_offset_s: added to the sensor's timestamps to give world (plan) time [s].
+    """
+
+    model: str = "rosette18"
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_deg: float = 0.0
+    pitch_deg: float = 0.0
+    roll_deg: float = 0.0
+    clock_offset_s: float = 0.0
+
+    def __post_init__(self):
+        c = FieldChecks(self, "sensor")
+        c.choice("model", SCAN_PATTERNS)
+        c.numbers("position", length=3)
+        for name in ("yaw_deg", "pitch_deg", "roll_deg", "clock_offset_s"):
+            c.number(name)
 
 
 @dataclass
@@ -201,51 +339,63 @@ class Config:
     track: TrackConfig = field(default_factory=TrackConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            value, kind = getattr(self, f.name), _SECTIONS[f.name]
+            if not isinstance(value, kind):
+                raise InputError(f"config.{f.name}: expected a {kind.__name__}, got {type(value).__name__}")
+        if self.faults._noise_follows_track:
+            self.faults.noise_m = self.track.measurement_noise_m
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    def with_sensor(self, sensor: SensorConfig | None) -> Config:
+        """This config with ``sensor`` (a recording's, e.g. a simulate folder's) as its [sensor]
+        section, unless that section was set (differs from the defaults) or ``sensor`` is None."""
+        if sensor is None or self.sensor != SensorConfig():
+            return self
+        return dataclasses.replace(self, sensor=sensor)
 
-def _coerce(where: str, default, value):
-    """Checks a TOML value against the type of the field's default."""
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise InputError(f"{where}: expected true/false, got {value!r}")
-        return value
-    if isinstance(default, (int, float)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(f"{where}: expected a number, got {value!r}")
-        if isinstance(default, int) and not isinstance(value, int):
-            raise InputError(f"{where}: expected an integer, got {value!r}")
-        return type(default)(value)
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise InputError(f"{where}: expected a string, got {value!r}")
-        return value
-    if isinstance(default, tuple):
-        if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise InputError(f"{where}: expected a list of numbers, got {value!r}")
-        kind = type(default[0]) if default else float
-        return tuple(kind(v) for v in value)
-    return value
+
+_SECTIONS = {
+    "preprocess": PreprocessConfig, "downsample": DownsampleConfig, "cluster": ClusterConfig,
+    "accumulate": AccumulateConfig, "classify": ClassifyConfig, "track": TrackConfig, "faults": FaultConfig,
+    "runtime": RuntimeConfig, "sensor": SensorConfig,
+}
+# keys of earlier versions: a config naming one fails with the reason
+_REMOVED = {
+    "classify.model": "the classifier is always the PointNet (baselines: liswarm eval-classifier)",
+    "classify.sample_points": "the network takes accumulate.sample_points points per cluster",
+}
 
 
 def config_from_dict(data: dict, *, source: str = "config") -> Config:
-    """A `Config` with the given sections overriding the defaults; unknown keys are errors."""
-    config = Config()
-    sections = {f.name: f for f in dataclasses.fields(Config)}
+    """A `Config` with the given sections overriding the defaults.
+
+    Raises:
+        InputError: an unknown or removed section or key, or a bad value (naming ``source`` and
+            ``section.key``).
+    """
+    sections = {}
     for name, values in data.items():
-        if name not in sections:
-            raise InputError(f"{source}: unknown section [{name}] (valid: {', '.join(sections)})")
+        if name not in _SECTIONS:
+            raise InputError(f"{source}: unknown section [{name}] (valid: {', '.join(_SECTIONS)})")
         if not isinstance(values, dict):
             raise InputError(f"{source}: [{name}] must be a table")
-        stage = getattr(config, name)
-        fields = {f.name for f in dataclasses.fields(stage)}
-        for key, value in values.items():
+        fields = {f.name for f in dataclasses.fields(_SECTIONS[name])}
+        for key in values:
+            if f"{name}.{key}" in _REMOVED:
+                raise InputError(f"{source}: {name}.{key} was removed ({_REMOVED[f'{name}.{key}']}); delete it")
             if key not in fields:
                 raise InputError(f"{source}: unknown key {name}.{key} (valid: {', '.join(sorted(fields))})")
-            setattr(stage, key, _coerce(f"{source}: {name}.{key}", getattr(stage, key), value))
-    return config
+        try:
+            sections[name] = _SECTIONS[name](**values)
+        except InputError as exc:
+            raise InputError(f"{source}: {exc}") from None
+    return Config(**sections)
 
 
 def read_toml(path: str | Path, *, what: str = "config") -> dict:

@@ -65,14 +65,10 @@ class SwarmPipeline:
         self.device = resolve_device(device)
         self.detector = Detector(self.config, device=self.device)
         self.accumulator = Accumulator(self.config.accumulate, device=self.device)
-        self.classifier = Classifier.load(
-            self.config.classify.weights or None,
-            device=self.device,
-            unknown_below_points=self.config.classify.unknown_below_points,
-        )
+        self.classifier = Classifier.from_config(self.config.classify, device=self.device)
         from liswarm.recognition.settled import SettledLabels
 
-        self.settled = SettledLabels(self.config.classify, self.accumulator.depth)
+        self.settled = SettledLabels.from_config(self.config.classify, depth=self.accumulator.depth)
         self.tracker = Tracker(self.config.track)
         self.fault_detector = FaultDetector(self.config.faults, plan=plan)
 

@@ -41,6 +41,7 @@ def run(
     cfg = load_config(config)
     dev = resolve_device(device)
     source = open_source(input, frame_period_s=1.0 / frame_rate, reader=reader, device=dev)
+    cfg = cfg.with_sensor(source.sensor)  # a simulate folder's pose fills in an unset [sensor]
     summary = run_pipeline(source, out, config=cfg, device=dev, show_progress=not quiet, report=not no_report, max_frames=max_frames, rerun_path=rerun)
     if not quiet:
         print_summary(summary, out)
@@ -73,10 +74,11 @@ def demo(
     source = Source(
         frames=sim.frames(), frame_count=sim.frame_count,
         description=f"demo show: {drones} drones, {birds} birds, {seconds:g} s, seed {seed}",
-        truth=sim.truth, faults=list(sim.faults), plan=sim.plan,
+        truth=sim.truth, faults=list(sim.faults), plan=sim.plan, sensor=sim.sensor.config_section(),
     )
     # the show preset: sparse returns, formations, long holds (liswarm/presets/show.toml)
-    summary = run_pipeline(source, out, config=load_config("show"), device=dev, rerun_path=rerun)
+    summary = run_pipeline(source, out, config=load_config("show").with_sensor(source.sensor), device=dev,
+                           rerun_path=rerun)
     print_summary(summary, out)
 
 

@@ -26,6 +26,8 @@ class Source:
         truth: per object per frame rows (dict of arrays: frame, time_s, object_id, kind, x, y, z, ...).
         faults: injected fault events (time_s, object_id, kind, x, y, z).
         plan: the show plan (``.positions(t_s)``), when known.
+        sensor: the recording's `liswarm.config.SensorConfig` (scan pattern, pose), when known
+            (simulated input); `Config.with_sensor` makes it the run's [sensor] section.
     """
 
     frames: Iterable
@@ -34,6 +36,7 @@ class Source:
     truth: dict | None = None
     faults: list | None = None
     plan: object | None = None
+    sensor: object | None = None
 
 
 def parse_scenario_spec(spec: str) -> dict:
@@ -73,6 +76,7 @@ def _simulated(spec: str, *, device) -> Source:
         truth=sim.truth,
         faults=list(sim.faults),
         plan=sim.plan,
+        sensor=sim.sensor.config_section(),
     )
 
 
@@ -95,6 +99,18 @@ def read_table_csv(path: Path) -> dict:
     return columns
 
 
+def _recorded_sensor(folder: Path):
+    """A simulate folder's [sensor] section: its sensor.toml, or (older folders) scenario.toml's pose."""
+    from liswarm.config import config_from_dict, read_toml
+
+    path = folder / "sensor.toml"
+    if path.is_file():
+        return config_from_dict(read_toml(path, what="sensor"), source=str(path)).sensor
+    from liswarm.sim import ScenarioConfig
+
+    return ScenarioConfig.load(folder / "scenario.toml").sensor.config_section()
+
+
 def _recording(folder: Path, *, frame_period_s: float, reader) -> Source:
     from liswarm.io import read_frames
 
@@ -107,11 +123,12 @@ def _recording(folder: Path, *, frame_period_s: float, reader) -> Source:
         faults = [{k: table[k][i] for k in keys} for i in range(len(table[keys[0]]) if keys else 0)]
     count = len(sorted(p for p in frames_dir.iterdir() if p.is_file())) if frames_dir.is_dir() else None
     return Source(
-        frames=read_frames(frames_dir, frame_period_s=frame_period_s, reader=reader),
+        frames=read_frames(folder, frame_period_s=frame_period_s, reader=reader),  # its frames only
         frame_count=count,
         description=f"simulated recording {folder}",
         truth=truth,
         faults=faults,
+        sensor=_recorded_sensor(folder),
     )
 
 
@@ -126,7 +143,7 @@ def open_source(input: str, *, frame_period_s: float = 0.1, reader: str | None =
     path = Path(input)
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
-    if path.is_dir() and (path / "frames").is_dir() and (path / "scenario.toml").is_file():
+    if path.is_dir() and (path / "scenario.toml").is_file():
         return _recording(path, frame_period_s=frame_period_s, reader=reader)
     from liswarm.io import read_frames
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from liswarm.cli import main
+from liswarm.config import load_config
 
 FRAMES = 25
 PERIOD = 0.1
@@ -147,3 +148,6 @@ def test_simulate_then_run_scores_against_the_recorded_truth(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 15 and summary["input"].startswith("simulated recording")
     assert summary["metrics"]["gt_count"] > 0 and summary["fault_match"]["injected"] == 4
+    # the folder's sensor pose (the simulator's default mount) became the run's [sensor] section
+    sensor = load_config(out / "config.toml").sensor
+    assert sensor.position == (0.0, 0.0, 1.5) and sensor.pitch_deg == 12.0 and sensor.model == "rosette18"

@@ -38,7 +38,7 @@ def _frame(rng, centres, counts):
 
 def _run(frames, cfg, clf, device="cpu"):
     acc = Accumulator(AccumulateConfig(), device=device)
-    settled = SettledLabels(cfg, acc.depth)
+    settled = SettledLabels.from_config(cfg, depth=acc.depth)
     out = []
     for f, (pts, refl, lab) in enumerate(frames):
         samples = acc.update((pts, refl, lab), 0.1 * f)
@@ -88,7 +88,7 @@ def test_a_changed_answer_is_taken_within_the_recheck_period(device, rng):
     cfg = ClassifyConfig(settled_frames=2, settled_recheck_frames=5)
     clf = _RuleClassifier()
     acc = Accumulator(AccumulateConfig(), device=device)
-    settled = SettledLabels(cfg, acc.depth)
+    settled = SettledLabels.from_config(cfg, depth=acc.depth)
     flipped_at = 10
     for f, (pts, refl, lab) in enumerate(frames):
         if f == flipped_at:
@@ -105,7 +105,7 @@ def test_time_going_back_restarts_the_streaks(rng):
     frames = [_frame(rng, centres, np.full(10, 6)) for _ in range(8)]
     clf = _RuleClassifier()
     acc = Accumulator(AccumulateConfig(), device="cpu")
-    settled = SettledLabels(ClassifyConfig(settled_frames=2, settled_recheck_frames=100), acc.depth)
+    settled = SettledLabels.from_config(ClassifyConfig(settled_frames=2, settled_recheck_frames=100), depth=acc.depth)
     reused = []
     for f, t in enumerate([0.0, 0.1, 0.2, 0.3, 0.05, 0.15, 0.25]):  # a new sequence at 0.05
         samples = acc.update(frames[f], t)

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import csv
-import tomllib
 
 import numpy as np
 import pytest
 
 from liswarm.cli import main
+from liswarm.config import read_toml
 
 
 def _rows(path):
@@ -43,7 +43,7 @@ def test_simulate_cli_writes_expected_files(tmp_path):
     assert n0 == len(labels["frame_000000"])
     per_obj = sum(int(r["points"]) for r in truth if r["frame"] == "0")
     assert per_obj == int((labels["frame_000000"] >= 0).sum())
-    scenario = tomllib.loads((out / "scenario.toml").read_text())
+    scenario = read_toml(out / "scenario.toml")
     assert scenario["scenario"]["drones"] == 40 and scenario["scenario"]["seed"] == 2
     assert (out / "frame.png").stat().st_size > 10_000
 

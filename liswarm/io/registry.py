@@ -13,7 +13,7 @@ from liswarm.errors import InputError
 from liswarm.frame import Frame
 from liswarm.io._common import cloud_to_frame
 
-__all__ = ["read_frames", "reader_for", "reader_names"]
+__all__ = ["read_frames", "reader_for", "reader_names", "simulated_frames"]
 
 
 @dataclass(frozen=True)
@@ -99,6 +99,28 @@ def _file_names(folder: Path) -> list[tuple[str, str]]:
         return [(e.name, os.path.splitext(e.name)[1].lower()) for e in entries if e.is_file()]
 
 
+def simulated_frames(folder) -> Path | None:
+    """Where a `liswarm simulate` folder (one with scenario.toml) keeps its frames; None for any other path.
+
+    Its other files (truth.csv, faults.csv, objects.csv, plan.npz, …) are truth, not frames.
+
+    Raises:
+        InputError: scenario.toml names no format, or the frames it names are missing.
+    """
+    folder = Path(folder)
+    if not (folder / "scenario.toml").is_file():
+        return None
+    from liswarm.config import read_toml
+
+    fmt = read_toml(folder / "scenario.toml", what="scenario").get("format", "pcd")
+    if fmt not in ("pcd", "ros2", "las", "laz", "lvx2"):
+        raise InputError(f"{folder / 'scenario.toml'}: unknown recording format {fmt!r}")
+    frames = folder / ("frames" if fmt in ("pcd", "ros2") else f"frames.{fmt}")  # as write_recording names them
+    if not frames.exists():
+        raise InputError(f"{frames}: missing ({folder} is a liswarm simulate folder of {fmt} frames)")
+    return frames
+
+
 def _read_folder(folder: Path, *, frame_period_s: float, reader: str | None) -> Iterator[Frame]:
     forced = None
     if reader is not None:
@@ -126,7 +148,8 @@ def read_frames(path, *, frame_period_s: float = 0.1, reader: str | None = None)
     Args:
         path: a recording file (the reader is picked by suffix: .lvx .lvx2 .pcd .ply .las .laz
             .bag .db3 .mcap .npz .npy .csv), a ROS2 bag folder (with metadata.yaml), or a folder of
-            frame files (those of its most common suffix, sorted by name, one frame each).
+            frame files (those of its most common suffix, sorted by name, one frame each); of a
+            `liswarm simulate` folder, its frames only (`simulated_frames`).
         frame_period_s: frame length [s]. Streams with per-point times (Livox packs of 50 ms, bags,
             LAS with gps_time) are regrouped into frames of this length; in a folder, a file
             without its own time is frame ``index * frame_period_s``.
@@ -144,6 +167,7 @@ def read_frames(path, *, frame_period_s: float = 0.1, reader: str | None = None)
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
+    path = (simulated_frames(path) if path.is_dir() else None) or path
     name = reader_for(path, reader)
     if name == "folder" or (path.is_dir() and reader is not None and reader != "rosbag2"):
         yield from _read_folder(path, frame_period_s=frame_period_s, reader=reader)

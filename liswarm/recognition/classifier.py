@@ -40,7 +40,7 @@ def _descriptor_names(meta: dict) -> tuple:
 class Classifier:
     """The PointNet classifier with its weights and meta.
 
-    Use `Classifier.load`; `predict` labels every cluster of a batch.
+    Use `Classifier.load` (or `Classifier.from_config`); `predict` labels every cluster of a batch.
     """
 
     def __init__(self, model, meta: dict, *, device=None):
@@ -89,6 +89,11 @@ class Classifier:
         if unknown_below_points is not None:
             meta = dict(meta, unknown_below_points=int(unknown_below_points))
         return cls(model, meta, device=device)
+
+    @classmethod
+    def from_config(cls, config, *, device=None) -> Classifier:
+        """`load` with a `liswarm.config.ClassifyConfig`'s ``weights`` and ``unknown_below_points``."""
+        return cls.load(config.weights or None, device=device, unknown_below_points=config.unknown_below_points)
 
     def logits(self, samples, *, alpha=None):
         """Raw logits [C, 2] (torch, on this classifier's device)."""

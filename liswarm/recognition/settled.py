@@ -27,16 +27,27 @@ class SettledLabels:
     """Labels of the last frames' clusters and their streaks, aligned with an accumulator's history.
 
     Args:
-        config: `liswarm.config.ClassifyConfig` (``settled_frames``, ``settled_score``,
-            ``settled_recheck_frames``, ``unknown_below_points``).
         depth: frames an accumulator predecessor may lie back (`Accumulator.depth`).
+        settled_frames: confident frames running after which a label is kept (0: never kept).
+        settled_score: a label's probability at least this is confident.
+        recheck_frames: a kept label is classified again every this many frames.
+        unknown_below_points: clusters with fewer accumulated points are "unknown" (never kept).
     """
 
-    def __init__(self, config, depth: int):
-        self.config = config
+    def __init__(self, depth: int, *, settled_frames: int = 5, settled_score: float = 0.9,
+                 recheck_frames: int = 10, unknown_below_points: int = 3):
+        self.settled_frames, self.settled_score = int(settled_frames), float(settled_score)
+        self.recheck_frames, self.unknown_below_points = max(int(recheck_frames), 1), int(unknown_below_points)
         self._frames = deque(maxlen=max(int(depth), 1))  # per past frame: (labels, scores, streak, phase)
         self.reused = 0  # clusters of the last frame that kept a settled label …
         self.clusters = 0  # … of this many
+
+    @classmethod
+    def from_config(cls, config, *, depth: int) -> SettledLabels:
+        """From a `liswarm.config.ClassifyConfig` (``settled_frames``, ``settled_score``,
+        ``settled_recheck_frames``, ``unknown_below_points``)."""
+        return cls(depth, settled_frames=config.settled_frames, settled_score=config.settled_score,
+                   recheck_frames=config.settled_recheck_frames, unknown_below_points=config.unknown_below_points)
 
     def reset(self):
         self._frames.clear()
@@ -49,7 +60,6 @@ class SettledLabels:
             parent, parent_age: each cluster's predecessor (index in its frame, frames back;
                 -1 / 0 for none), from the accumulator update that made ``samples``.
         """
-        cfg = self.config
         n = len(samples)
         prev_label = np.full(n, UNKNOWN, dtype="<U7")
         prev_score = np.zeros(n, np.float32)
@@ -62,11 +72,11 @@ class SettledLabels:
             src = parent[rows]
             prev_label[rows], prev_score[rows] = labels[src], scores[src]
             prev_streak[rows], prev_phase[rows] = streak[src], phase[src]
-        recheck = max(int(cfg.settled_recheck_frames), 1)
+        recheck = self.recheck_frames
         reuse = np.zeros(n, bool)
-        if cfg.settled_frames > 0:
-            reuse = (prev_streak >= cfg.settled_frames) & ((prev_streak + 1 + prev_phase) % recheck != 0)
-            reuse &= np.asarray(samples.point_total) >= cfg.unknown_below_points  # too few points: "unknown" as ever
+        if self.settled_frames > 0:
+            reuse = (prev_streak >= self.settled_frames) & ((prev_streak + 1 + prev_phase) % recheck != 0)
+            reuse &= np.asarray(samples.point_total) >= self.unknown_below_points  # too few points: "unknown" as ever
         labels, scores = prev_label.copy(), prev_score.copy()
         run = np.flatnonzero(~reuse)
         if len(run) == n:
@@ -74,7 +84,7 @@ class SettledLabels:
         elif len(run):
             labels[run], scores[run] = classifier.predict(samples.subset(run))
         # a streak counts the confident frames in a row with the same label along the chain
-        confident = (labels != UNKNOWN) & (scores >= cfg.settled_score)
+        confident = (labels != UNKNOWN) & (scores >= self.settled_score)
         streak = np.where(confident, np.where(labels == prev_label, prev_streak + 1, 1), 0)
         # a new streak takes its phase from its place in the frame: chains that start together
         # spread their rechecks over the period

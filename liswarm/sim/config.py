@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from liswarm.checks import number as _number
+from liswarm.checks import numbers
 from liswarm.errors import InputError
 
 __all__ = ["FAULT_KINDS", "FORMATIONS", "ScenarioConfig", "SensorConfig", "TargetSpec"]
@@ -17,25 +19,8 @@ FAULT_KINDS = ("fall", "drift", "freeze", "propeller")
 TARGET_KINDS = ("drone", "bird")
 
 
-def _number(where: str, value, *, low=None, high=None, low_open=False, integer=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise InputError(f"{where}: expected a number, got {value!r}")
-    if integer and int(value) != value:
-        raise InputError(f"{where}: expected an integer, got {value!r}")
-    if not math.isfinite(float(value)):
-        raise InputError(f"{where}: must be finite, got {value!r}")
-    if low is not None and (value <= low if low_open else value < low):
-        raise InputError(f"{where}: must be {'>' if low_open else '>='} {low}, got {value!r}")
-    if high is not None and value > high:
-        raise InputError(f"{where}: must be <= {high}, got {value!r}")
-    return int(value) if integer else float(value)
-
-
 def _vec3(where: str, value) -> tuple[float, float, float]:
-    arr = np.asarray(value, dtype=object)
-    if arr.shape != (3,):
-        raise InputError(f"{where}: expected 3 numbers, got {value!r}")
-    return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(arr))
+    return numbers(where, value, length=3)
 
 
 @dataclass
@@ -105,6 +90,14 @@ class SensorConfig:
         self.position = _vec3(f"{w}.position", self.position)
         for name in ("yaw_deg", "pitch_deg", "roll_deg"):
             setattr(self, name, _number(f"{w}.{name}", getattr(self, name)))
+
+    def config_section(self):
+        """This sensor as the pipeline config's ``[sensor]`` section (`liswarm.config.SensorConfig`):
+        the simulator's rosette pattern and pose, on the simulation's clock."""
+        from liswarm.config import SensorConfig as SensorSection
+
+        return SensorSection(model="rosette18", position=self.position, yaw_deg=self.yaw_deg,
+                             pitch_deg=self.pitch_deg, roll_deg=self.roll_deg, clock_offset_s=0.0)
 
     @property
     def beams_per_frame(self) -> int:

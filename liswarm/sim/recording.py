@@ -9,6 +9,7 @@ Layout of ``out_dir``::
     faults.csv                    time_s,object_id,kind,x,y,z,detail
     plan.npz                      times_s [frames], positions [frames, drones, 3] float32, drone_ids, formations
     scenario.toml                 the effective scenario and sensor config
+    sensor.toml                   the pipeline config's [sensor] section: scan pattern and pose (`--config` takes it)
 """
 
 from __future__ import annotations
@@ -88,4 +89,5 @@ def write_recording(sim, out_dir, *, fmt: str = "pcd", progress: bool = False) -
 
     scenario = dataclasses.asdict(sim.config) if sim.config is not None else {"sensor": dataclasses.asdict(sim.sensor)}
     write_config({"scenario": scenario, "format": fmt}, out, "scenario.toml")
+    write_config({"sensor": dataclasses.asdict(sim.sensor.config_section())}, out, "sensor.toml")
     return out
