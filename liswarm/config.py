@@ -190,7 +190,8 @@ class TrackConfig:
     swarm_calm_noise_ratio: float = 0.2  # … by their speed / swarm_calm_speed_mps, at least this ratio
     cascade_frames: int = 0  # pair tracks missed fewer frames than this first, then the rest (0: one round)
     cascade_refresh: bool = False  # … the rest after a swarm prior that includes round 1's updates
-    new_track_cost: float = 0.0  # pair cost above which a detection rather starts a track (0: gate_sigma² + 3·ln(2σ²))
+    # pair cost above which a detection rather starts a track (0: gate_sigma² + 3·ln(2σ²))
+    new_track_cost: float = 0.0
     clutter_extent_m: float = 0.0  # clusters wider than this, and fragments near them, are clutter (0: off)
     clutter_radius_m: float = 4.0  # … fragments within this distance of a wide cluster
     smoothing_sigma_frames: float = 1.5

@@ -121,7 +121,7 @@ def _recording(folder: Path, *, frame_period_s: float, reader) -> Source:
         table = read_table_csv(folder / "faults.csv")
         keys = list(table)
         faults = [{k: table[k][i] for k in keys} for i in range(len(table[keys[0]]) if keys else 0)]
-    count = len(sorted(p for p in frames_dir.iterdir() if p.is_file())) if frames_dir.is_dir() else None
+    count = len(list(frames_dir.glob("frame_*.pcd"))) or None  # one file a frame (other formats: unknown)
     return Source(
         frames=read_frames(folder, frame_period_s=frame_period_s, reader=reader),  # its frames only
         frame_count=count,

@@ -73,7 +73,8 @@ class SensorConfig:
         self.points_per_s = _number(f"{w}.points_per_s", self.points_per_s, low=1, integer=True)
         self.frame_rate_hz = _number(f"{w}.frame_rate_hz", self.frame_rate_hz, low=0.0, low_open=True)
         if self.points_per_s / self.frame_rate_hz < 1:
-            raise InputError(f"{w}.points_per_s: {self.points_per_s} gives no beam per frame at {self.frame_rate_hz} Hz")
+            raise InputError(f"{w}.points_per_s: {self.points_per_s} gives no beam per frame at "
+                             f"{self.frame_rate_hz} Hz")
         self.max_range_m = _number(f"{w}.max_range_m", self.max_range_m, low=0.0, low_open=True)
         self.reference_range_m = _number(f"{w}.reference_range_m", self.reference_range_m, low=0.0, low_open=True)
         self.detection_steepness = _number(f"{w}.detection_steepness", self.detection_steepness, low=0.0, low_open=True)
@@ -175,7 +176,8 @@ class ScenarioConfig:
         if self.replicate_to is not None:
             self.replicate_to = _number(f"{w}.replicate_to", self.replicate_to, low=0, integer=True)
             if self.replicate_to < self.drones or self.drones == 0:
-                raise InputError(f"{w}.replicate_to: must be >= drones ({self.drones}) and drones > 0, got {self.replicate_to}")
+                raise InputError(f"{w}.replicate_to: must be >= drones ({self.drones}) and drones > 0, "
+                                 f"got {self.replicate_to}")
         if not isinstance(self.clutter, bool):
             raise InputError(f"{w}.clutter: expected true/false, got {self.clutter!r}")
         self.spacing_m = _number(f"{w}.spacing_m", self.spacing_m, low=0.0, low_open=True)
