@@ -2,7 +2,8 @@
 
 Defaults live here in code; a TOML file overrides any of them (``[stage] field = value``);
 `write_config` puts the effective config next to every output so a run can be repeated.
-Each stage owns its own dataclass below (edit only your stage's block).
+Each stage owns its own dataclass below (edit only your stage's block); each checks its values in
+``__post_init__`` (`liswarm.checks`), so a bad value fails where it enters, naming ``section.field``.
 """
 
 from __future__ import annotations
@@ -332,6 +333,12 @@ class SensorConfig:
 
 @dataclass
 class Config:
+    """Every section; ``faults.noise_m`` left unset follows ``track.measurement_noise_m``.
+
+    Each section checks its own values when made (a bad one is an `InputError` naming
+    ``section.field``); `load_config` also refuses unknown and removed keys.
+    """
+
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     downsample: DownsampleConfig = field(default_factory=DownsampleConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
