@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from liswarm.checks import number as _number
+from liswarm.checks import numbers
 from liswarm.errors import InputError
 
 __all__ = ["FAULT_KINDS", "FORMATIONS", "ScenarioConfig", "SensorConfig", "TargetSpec"]
@@ -17,25 +19,8 @@ FAULT_KINDS = ("fall", "drift", "freeze", "propeller")
 TARGET_KINDS = ("drone", "bird")
 
 
-def _number(where: str, value, *, low=None, high=None, low_open=False, integer=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise InputError(f"{where}: expected a number, got {value!r}")
-    if integer and int(value) != value:
-        raise InputError(f"{where}: expected an integer, got {value!r}")
-    if not math.isfinite(float(value)):
-        raise InputError(f"{where}: must be finite, got {value!r}")
-    if low is not None and (value <= low if low_open else value < low):
-        raise InputError(f"{where}: must be {'>' if low_open else '>='} {low}, got {value!r}")
-    if high is not None and value > high:
-        raise InputError(f"{where}: must be <= {high}, got {value!r}")
-    return int(value) if integer else float(value)
-
-
 def _vec3(where: str, value) -> tuple[float, float, float]:
-    arr = np.asarray(value, dtype=object)
-    if arr.shape != (3,):
-        raise InputError(f"{where}: expected 3 numbers, got {value!r}")
-    return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(arr))
+    return numbers(where, value, length=3)
 
 
 @dataclass
@@ -88,7 +73,8 @@ class SensorConfig:
         self.points_per_s = _number(f"{w}.points_per_s", self.points_per_s, low=1, integer=True)
         self.frame_rate_hz = _number(f"{w}.frame_rate_hz", self.frame_rate_hz, low=0.0, low_open=True)
         if self.points_per_s / self.frame_rate_hz < 1:
-            raise InputError(f"{w}.points_per_s: {self.points_per_s} gives no beam per frame at {self.frame_rate_hz} Hz")
+            raise InputError(f"{w}.points_per_s: {self.points_per_s} gives no beam per frame at "
+                             f"{self.frame_rate_hz} Hz")
         self.max_range_m = _number(f"{w}.max_range_m", self.max_range_m, low=0.0, low_open=True)
         self.reference_range_m = _number(f"{w}.reference_range_m", self.reference_range_m, low=0.0, low_open=True)
         self.detection_steepness = _number(f"{w}.detection_steepness", self.detection_steepness, low=0.0, low_open=True)
@@ -105,6 +91,14 @@ class SensorConfig:
         self.position = _vec3(f"{w}.position", self.position)
         for name in ("yaw_deg", "pitch_deg", "roll_deg"):
             setattr(self, name, _number(f"{w}.{name}", getattr(self, name)))
+
+    def config_section(self):
+        """This sensor as the pipeline config's ``[sensor]`` section (`liswarm.config.SensorConfig`):
+        the simulator's rosette pattern and pose, on the simulation's clock."""
+        from liswarm.config import SensorConfig as SensorSection
+
+        return SensorSection(model="rosette18", position=self.position, yaw_deg=self.yaw_deg,
+                             pitch_deg=self.pitch_deg, roll_deg=self.roll_deg, clock_offset_s=0.0)
 
     @property
     def beams_per_frame(self) -> int:
@@ -182,7 +176,8 @@ class ScenarioConfig:
         if self.replicate_to is not None:
             self.replicate_to = _number(f"{w}.replicate_to", self.replicate_to, low=0, integer=True)
             if self.replicate_to < self.drones or self.drones == 0:
-                raise InputError(f"{w}.replicate_to: must be >= drones ({self.drones}) and drones > 0, got {self.replicate_to}")
+                raise InputError(f"{w}.replicate_to: must be >= drones ({self.drones}) and drones > 0, "
+                                 f"got {self.replicate_to}")
         if not isinstance(self.clutter, bool):
             raise InputError(f"{w}.clutter: expected true/false, got {self.clutter!r}")
         self.spacing_m = _number(f"{w}.spacing_m", self.spacing_m, low=0.0, low_open=True)
