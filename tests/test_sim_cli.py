@@ -36,6 +36,9 @@ def test_simulate_cli_writes_expected_files(tmp_path):
     assert {r["kind"] for r in faults} == {"fall", "drift", "freeze", "propeller"}
     plan = np.load(out / "plan.npz")
     assert plan["positions"].shape == (3, 40, 3)
+    from liswarm.plans import read_plan
+
+    np.testing.assert_allclose(read_plan(out).positions(plan["times_s"]), plan["positions"], atol=1e-3)
     labels = np.load(out / "point_labels.npz")
     assert sorted(labels.files) == ["frame_000000", "frame_000001", "frame_000002"]
     # the PCD's point count agrees with the labels and the truth table's per-object counts

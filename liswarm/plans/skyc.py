@@ -34,11 +34,14 @@ class _Zip:
         self.path, self.zf = path, zf
         self.names = set(zf.namelist())
         self.docs: dict[str, object] = {}
+        self.has_refs: dict[str, bool] = {}  # documents without "$ref" are not walked (big trajectories)
 
     def load(self, name: str):
         if name not in self.docs:
             try:
-                self.docs[name] = json.loads(self.zf.read(name).decode("utf-8"))
+                raw = self.zf.read(name).decode("utf-8")
+                self.has_refs[name] = "$ref" in raw
+                self.docs[name] = json.loads(raw)
             except (json.JSONDecodeError, UnicodeDecodeError) as e:
                 raise InputError(f"{self.path}: {name}: not valid JSON ({str(e).splitlines()[0]})") from None
             except (zipfile.BadZipFile, OSError, EOFError) as e:
@@ -49,6 +52,8 @@ class _Zip:
         """``value`` with every ``{"$ref": ...}`` inside replaced by what it points to."""
         if depth > _MAX_REF_DEPTH:
             raise InputError(f"{self.path}: {where}: $ref chain deeper than {_MAX_REF_DEPTH} (a cycle?)")
+        if not self.has_refs[doc]:
+            return value
         if isinstance(value, list):
             return [self.resolve(v, doc, f"{where}[{i}]", depth) for i, v in enumerate(value)]
         if not isinstance(value, dict):
@@ -98,6 +103,38 @@ def _keypoints(points, who: str, offset_s: float):
     """Times [K], points [K, 3] and cubic controls [K-1, 4, 3] of one trajectory's keypoints."""
     if not isinstance(points, list) or not points:
         raise InputError(f"{who}: trajectory has no points")
+    fast = _keypoints_fast(points, offset_s)
+    if fast is not None:
+        return fast
+    return _keypoints_checked(points, who, offset_s)
+
+
+def _keypoints_fast(points: list, offset_s: float):
+    """Whole-array parse of well-formed keypoints; None when anything is off (the checked parse then
+    finds and names the bad keypoint)."""
+    try:
+        t = np.array([e[0] for e in points], np.float64) + offset_s
+        p = np.array([e[1] for e in points], np.float64)
+        ctrls = [e[2] if len(e) == 3 and e[2] is not None else [] for e in points]
+        counts = np.array([len(c) for c in ctrls])
+        flat = np.array([x for c in ctrls for x in c], np.float64).reshape(-1, 3)
+    except (TypeError, ValueError, IndexError, KeyError):
+        return None
+    k = len(points)
+    if (t.shape != (k,) or p.shape != (k, 3) or counts.max() > 2 or counts[0] or not np.isfinite(t).all()
+            or not np.isfinite(p).all() or not np.isfinite(flat).all() or (np.diff(t) <= 0).any()
+            or not all(isinstance(e, list) and len(e) in (2, 3) for e in points)):
+        return None
+    if k == 1:
+        return t, np.broadcast_to(p[0], (1, 4, 3)).copy()
+    inner = np.zeros((k, 2, 3))
+    first = np.cumsum(counts) - counts
+    row = np.repeat(np.arange(k), counts)
+    inner[row, np.arange(len(flat)) - first[row]] = flat
+    return t, elevate_to_cubic(p[:-1], inner[1:], counts[1:], p[1:])
+
+
+def _keypoints_checked(points: list, who: str, offset_s: float):
     times, pos, inner, counts = [], [], [], []
     for k, entry in enumerate(points):
         at = f"{who}: keypoint {k}"
@@ -189,16 +226,6 @@ def read_skyc(path) -> Plan:
                 takeoff_s=np.array(takeoff), landing_s=np.array(landing))
 
 
-def _inner_controls(c: np.ndarray, tol: float) -> list:
-    """The fewest inner control points that give cubic segment ``c`` [4, 3] exactly (to ``tol`` m)."""
-    if np.abs(c[3] - 3 * c[2] + 3 * c[1] - c[0]).max() > tol:  # third difference: truly cubic
-        return [c[1], c[2]]
-    q = (3 * c[1] - c[0]) / 2  # the quadratic's control point
-    if np.abs(c[0] - 2 * q + c[3]).max() > tol:
-        return [q]
-    return []
-
-
 def write_skyc(plan_or_arrays, path, *, title: str = "liswarm plan", decimals: int = 5) -> Path:
     """Writes a plan as a Skybrush ``.skyc`` (show.json inline, one trajectory per drone).
 
@@ -223,11 +250,18 @@ def write_skyc(plan_or_arrays, path, *, title: str = "liswarm plan", decimals: i
     drones = []
     for d, name in enumerate(plan.drone_names):
         knots, ctrl = plan.segments(d)
-        ends = np.round(ctrl[:, [0, 3]], decimals)
-        points = [[round(float(knots[0]), 6), ends[0, 0].tolist(), []]]
-        for k, c in enumerate(ctrl):
-            inner = [np.round(p, decimals).tolist() for p in _inner_controls(c, tol)]
-            points.append([round(float(knots[k + 1]), 6), ends[k, 1].tolist(), inner])
+        # the lowest degree that gives each segment exactly: a zero third difference is at most
+        # quadratic, a zero second difference of the quadratic is linear
+        cubic = np.abs(ctrl[:, 3] - 3 * ctrl[:, 2] + 3 * ctrl[:, 1] - ctrl[:, 0]).max(axis=1) > tol
+        q = (3 * ctrl[:, 1] - ctrl[:, 0]) / 2
+        quad = ~cubic & (np.abs(ctrl[:, 0] - 2 * q + ctrl[:, 3]).max(axis=1) > tol)
+        ends = np.round(ctrl[:, [0, 3]], decimals).tolist()
+        inner = np.round(ctrl[:, 1:3], decimals).tolist()
+        qr = np.round(q, decimals).tolist()
+        tk = np.round(knots, 6).tolist()
+        points = [[tk[0], ends[0][0], []]]
+        points += [[tk[k + 1], ends[k][1], inner[k] if cubic[k] else [qr[k]] if quad[k] else []]
+                   for k in range(len(ctrl))]
         if len(points) == 2 and not np.abs(ctrl[0] - ctrl[0, 0]).any():
             points = points[:1]  # a drone that never moves
         drones.append({"type": "generic", "settings": {
@@ -243,6 +277,6 @@ def write_skyc(plan_or_arrays, path, *, title: str = "liswarm plan", decimals: i
         env["location"] = {"origin": origin, "orientation": loc.orientation_deg}
     show = {"version": 1, "environment": env, "meta": {"title": title}, "settings": {}, "swarm": {"drones": drones}}
     path = Path(path)
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:  # fast, ~4x smaller
         zf.writestr("show.json", json.dumps(show, separators=(",", ":")))
     return path

@@ -8,6 +8,7 @@ Layout of ``out_dir``::
     objects.csv                   object_id,kind,species,span_m,reflectivity
     faults.csv                    time_s,object_id,kind,x,y,z,detail
     plan.npz                      times_s [frames], positions [frames, drones, 3] float32, drone_ids, formations
+    plan.skyc                     the same plan as a Skybrush show (liswarm.plans.read_plan; within 1 mm)
     scenario.toml                 the effective scenario and sensor config
 """
 
@@ -84,6 +85,9 @@ def write_recording(sim, out_dir, *, fmt: str = "pcd", progress: bool = False) -
         np.savez_compressed(out / "plan.npz", times_s=times, drone_ids=sim.plan.drone_ids,
                             positions=np.stack([sim.plan.positions(t) for t in times]).astype(np.float32),
                             formations=np.array(sim.plan.formations))
+        from liswarm.plans import plan_from_show, write_skyc
+
+        write_skyc(plan_from_show(sim.plan, end_s=sim.frame_count * sim.frame_period_s), out / "plan.skyc")
     from liswarm.config import write_config
 
     scenario = dataclasses.asdict(sim.config) if sim.config is not None else {"sensor": dataclasses.asdict(sim.sensor)}
