@@ -42,7 +42,7 @@ def test_positions_equal_bpoly(rng, shared):
 
 
 def test_array_of_times_and_clamping(rng):
-    plan, times, ctrl = _random_plan(rng)
+    plan, times, _ = _random_plan(rng)
     ts = rng.uniform(-10, 130, 25)
     many = plan.positions(ts)
     assert many.shape == (25, plan.drone_count, 3)

@@ -3,6 +3,7 @@ $ref resolution, location, the writer's round trip, and every bad-plan case."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 import zipfile
@@ -43,7 +44,7 @@ MIXED = [[0.0, [0, 0, 0], []], [1.0, [1, 0, 0], []], [2.0, [2, 1, 0], [[2, 0, 0]
 def _bpoly(points):
     """Independent evaluation: each segment's Bernstein coefficients, one BPoly per segment degree."""
     segs = []
-    for (t0, p0, _), (t1, p1, inner) in zip(points[:-1], points[1:]):
+    for (t0, p0, _), (t1, p1, inner) in itertools.pairwise(points):
         coeffs = np.array([p0, *inner, p1], float)[:, None, :]  # Bézier control points = Bernstein coefficients
         segs.append((t0, t1, BPoly(coeffs, [t0, t1])))
 

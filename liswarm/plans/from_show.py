@@ -10,6 +10,7 @@ are halved until the curve stays within ``tol_m`` of the simulator at every chec
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -82,7 +83,7 @@ def plan_from_show(show, *, end_s: float, start_s: float = 0.0, tol_m: float = 2
         raise InputError(f"plan_from_show: end_s {end_s} must be after start_s {start_s}")
     knots, pieces = [np.array([start_s])], []
     bounds = _breakpoints(show, float(start_s), float(end_s))
-    for a, b in zip(bounds[:-1], bounds[1:]):
+    for a, b in itertools.pairwise(bounds):
         n = max(1, math.ceil((b - a) / _FIRST_PIECE_S))
         for _ in range(_MAX_HALVINGS):
             t, ctrl = _pieces(show, a, b, n)

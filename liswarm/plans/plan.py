@@ -252,7 +252,7 @@ class Plan:
         return 3.0 * d * (self._seg_inv[seg] * moving)[..., None]
 
     @classmethod
-    def from_samples(cls, drone_names, times_s, positions, **kwargs) -> "Plan":
+    def from_samples(cls, drone_names, times_s, positions, **kwargs) -> Plan:
         """A plan moving linearly between sampled positions.
 
         Args:

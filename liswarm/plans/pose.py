@@ -55,7 +55,7 @@ class SensorPose:
         return m
 
     @classmethod
-    def from_matrix(cls, m) -> "SensorPose":
+    def from_matrix(cls, m) -> SensorPose:
         """The pose of a sensor-to-plan transform [4, 4] (pitch within ±90°)."""
         m = np.asarray(m, np.float64)
         r = m[:3, :3]

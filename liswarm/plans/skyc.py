@@ -165,7 +165,8 @@ def _location(env, path) -> ShowLocation | None:
         return None
     origin = loc.get("origin") if isinstance(loc, dict) else None
     if not isinstance(origin, list) or len(origin) not in (2, 3):
-        raise InputError(f"{path}: environment.location.origin: expected [lat·1e7, lon·1e7, amsl mm?], got {origin!r}")
+        raise InputError(f"{path}: environment.location.origin: expected [lat·1e7, lon·1e7, amsl mm?], "
+                         f"got {origin!r}")
     o = [_number(v, f"{path}: environment.location.origin") for v in origin]
     orient = _number(loc.get("orientation", 0.0), f"{path}: environment.location.orientation")
     return ShowLocation(o[0] / 1e7, o[1] / 1e7, o[2] / 1e3 if len(o) == 3 else None, orient)
