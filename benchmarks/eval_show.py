@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from liswarm.config import Config, load_config
-from liswarm.runner import run_pipeline
+from liswarm.outputs import run_pipeline
 from liswarm.sim import ScenarioConfig, TargetSpec, simulate, simulate_targets
 from liswarm.sources import Source
 

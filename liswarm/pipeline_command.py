@@ -32,7 +32,7 @@ def run(
     """Detect, recognise and track every drone of INPUT; write CSVs, summary.json and a report."""
     from liswarm.config import load_config
     from liswarm.device import resolve_device
-    from liswarm.runner import run_pipeline
+    from liswarm.outputs import run_pipeline
     from liswarm.sources import open_source
 
     _check_positive("--frame-rate", frame_rate)
@@ -59,7 +59,7 @@ def demo(
     """Simulate a drone light show (formations, birds, faults), track it and report."""
     from liswarm.config import load_config
     from liswarm.device import resolve_device
-    from liswarm.runner import run_pipeline
+    from liswarm.outputs import run_pipeline
     from liswarm.sources import Source
 
     if drones < 1:

@@ -13,8 +13,8 @@ Pieces: `PinnedRing` (page-locked host slots), `FrameFeeder` (the source thread)
 from liswarm.runtime.graph import GraphCache
 from liswarm.runtime.locks import CaptureLock
 from liswarm.runtime.ring import HostSlot, PinnedRing
-from liswarm.runtime.runner import RuntimeStats, StreamedRunner
-from liswarm.runtime.source import FrameFeeder
+from liswarm.runtime.streamed import RuntimeStats, StreamedRunner
+from liswarm.runtime.feeder import FrameFeeder
 from liswarm.runtime.streams import CopyStream, DeviceInputs
 from liswarm.runtime.work import CapturedDetect, PlainDetect, UploadedDetect, is_capturable
 

@@ -28,7 +28,7 @@ import numpy as np
 from liswarm.errors import InputError
 from liswarm.runtime.locks import CaptureLock
 from liswarm.runtime.ring import PinnedRing
-from liswarm.runtime.source import END, POLL_S, FrameFeeder, Failure, get_until, put_until
+from liswarm.runtime.feeder import END, POLL_S, FrameFeeder, Failure, get_until, put_until
 from liswarm.runtime.work import make_work
 
 __all__ = ["RuntimeStats", "StreamedRunner"]
