@@ -199,8 +199,14 @@ class DetectionOnly:
         self.config, self.device = config, device
         self.detector = Detector(config, device=device)
 
+    def detect(self, frame):
+        return self.detector.detect(frame)
+
+    def process(self, frame, detection):
+        return detection.clusters.cluster_count
+
     def step(self, frame):
-        return self.detector.detect(frame).clusters.cluster_count
+        return self.process(frame, self.detect(frame))
 
 
 def measure_detection(frames, *, device: str, config: Config, warmup: int) -> dict:

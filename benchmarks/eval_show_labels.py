@@ -48,7 +48,7 @@ def evaluate(args) -> dict:
     ranges = {"drone": [], "bird": []}
     for frame in sim.frames():
         det = pipeline.detector.detect(frame)
-        result = pipeline.finish(frame, det)
+        result = pipeline.process(frame, det)
         d = result.detections
         owner = _truth_of_clusters(frame, det, d.cluster)
         for j, o in enumerate(owner):

@@ -88,7 +88,7 @@ def run_pipeline(
     ) as trk_csv, CsvTable(out / "faults.csv", FAULT_COLUMNS) as flt_csv:
         total = source.frame_count if max_frames is None else min(source.frame_count or max_frames, max_frames)
         frames_in = source.frames if max_frames is None else itertools.islice(source.frames, max_frames)
-        results, frames_seen = _results(pipeline, frames_in, config, want_frames=rerun_path is not None)
+        results = pipeline.run(frames_in)
         t_last = time.perf_counter()
         for result in progress(results, total=total, description="tracking", enabled=show_progress):
             now = time.perf_counter()
@@ -97,8 +97,7 @@ def run_pipeline(
             t_last = now
             for name, ms in result.timings_ms.items():
                 timings.setdefault(name, []).append(ms)
-            if frames_seen is not None:
-                viewer.log_frame(frames_seen.pop(0), result)
+            viewer.log_frame(result.frame, result)
             frames += 1
             points += result.points_in
             frame_times.append(result.time_s)
@@ -165,25 +164,6 @@ def run_pipeline(
 
         write_report(out, summary=summary, hyps=hyps, labels=labels, faults=fault_events, truth_faults=source.faults)
     return summary
-
-
-def _results(pipeline, frames, config: Config, *, want_frames: bool):
-    """FrameResults of every frame: through the streamed runtime (pinned ring, copy stream, CUDA
-    graph) when ``config.runtime.streamed``, else frame by frame. With ``want_frames`` (a viewer
-    needs the raw points) the plain path also hands back each frame."""
-    if config.runtime.streamed and not want_frames:
-        from liswarm.runtime import StreamedRunner
-
-        runner = StreamedRunner(pipeline, ring_size=config.runtime.ring_size, cuda_graph=config.runtime.cuda_graph)
-        return runner.run(frames), None
-    seen: list = []
-
-    def plain():
-        for frame in frames:
-            seen.append(frame)
-            yield pipeline.step(frame)
-
-    return plain(), (seen if want_frames else None)
 
 
 def _json_default(value):

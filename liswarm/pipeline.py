@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -36,6 +37,8 @@ class FrameResult:
     timings_ms: dict = field(default_factory=dict)
     points_in: int = 0
     points_clustered: int = 0
+    # the input frame (its points for a viewer, its source and dropped-row counts for the summary)
+    frame: Frame | None = field(default=None, repr=False, compare=False)
 
     @cached_property
     def tracks(self):
@@ -78,11 +81,15 @@ class SwarmPipeline:
 
     def step(self, frame: Frame) -> FrameResult:
         """Runs every stage on one frame and returns its detections, tracks and fault events."""
-        # 1-4. preprocess, downsample, cluster, reduce: Warp kernels; only cluster rows come back
-        return self.finish(frame, self.detector.detect(frame))
+        return self.process(frame, self.detect(frame))
 
-    def finish(self, frame: Frame, detection) -> FrameResult:
-        """The host stages (5-8) on a frame whose detection ran already (the streamed runtime
+    def detect(self, frame: Frame):
+        """The device part (stages 1-4: preprocess, downsample, cluster, reduce; Warp kernels):
+        a `DetectionResult` whose cluster rows are on the host."""
+        return self.detector.detect(frame)
+
+    def process(self, frame: Frame, detection) -> FrameResult:
+        """The host part (stages 5-8) on a frame whose detection ran already (the streamed runtime
         runs detection of the next frame on the device meanwhile)."""
         from liswarm.tracking import Detections
 
@@ -144,4 +151,24 @@ class SwarmPipeline:
             points_in=frame.point_count,
             # every point with a label >= 0 is in one cluster's count: no per-point host read
             points_clustered=int(np.asarray(clusters.count, np.int64).sum()),
+            frame=frame,
         )
+
+    def run(self, frames: Iterable[Frame], *, streamed: bool | None = None) -> Iterator[FrameResult]:
+        """`FrameResult` s of every frame of ``frames``, in order.
+
+        Args:
+            frames: any iterable of `Frame` (read lazily).
+            streamed: through the streamed runtime (`liswarm.runtime.StreamedRunner`: pinned ring,
+                copy stream, CUDA graph, detection of the next frame beside the host stages of this
+                one) or frame by frame with `step`; None = ``config.runtime.streamed``. Both give
+                the same results.
+        """
+        if streamed is None:
+            streamed = self.config.runtime.streamed
+        if not streamed:
+            return map(self.step, frames)
+        from liswarm.runtime import StreamedRunner
+
+        runtime = self.config.runtime
+        return StreamedRunner(self, ring_size=runtime.ring_size, cuda_graph=runtime.cuda_graph).run(frames)

@@ -268,9 +268,14 @@ class _DetectOnly:
         self.config, self.device = _config(), device
         self.detector = Detector(self.config, capacity=capacity, device=device)
 
-    def step(self, frame):
-        res = self.detector.detect(frame)
+    def detect(self, frame):
+        return self.detector.detect(frame)
+
+    def process(self, frame, res):
         return frame.index, res.labels.copy(), res.points.copy(), res.clusters, res.report
+
+    def step(self, frame):
+        return self.process(frame, self.detect(frame))
 
 
 def test_streamed_runtime_replays_the_detector_graph(device, rng):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from liswarm.config import Config
 from liswarm.device import init_warp
 from liswarm.frame import Frame
 from liswarm.runtime import CapturedDetect, GraphCache, StreamedRunner, is_capturable
@@ -75,14 +76,13 @@ class _ToyPipeline:
         self.device = device
         self.detector = _ToyDetector(device)
 
-        class _Cfg:
-            class runtime:
-                cuda_graph = True
+        self.config = Config()
 
-        self.config = _Cfg()
+    def detect(self, frame):
+        raise AssertionError("a capturable detector is driven through enqueue/collect")
 
-    def step(self, frame):
-        shifted, high = self.detector.detect(frame)
+    def process(self, frame, detection):
+        shifted, high = detection
         return frame.index, shifted, high
 
 
@@ -160,52 +160,15 @@ def test_non_capturable_detector_takes_the_plain_path():
             return frame.point_count
 
     class Pipe:
-        device, config, detector = "cpu", None, Plain()
+        device, config, detector = "cpu", Config(), Plain()
 
-        def step(self, frame):
-            return frame.index, self.detector.detect(frame)
+        def detect(self, frame):
+            return self.detector.detect(frame)
+
+        def process(self, frame, detection):
+            return frame.index, detection
 
     assert not is_capturable(Plain())
     runner = StreamedRunner(Pipe())
     assert runner.stats.mode == "plain"
     assert list(runner.run(_frames([5, 9, 3]))) == [(0, 5), (1, 9), (2, 3)]
-
-
-class _ToyUploaded:
-    """Starts from inputs already on the device (the runtime's copy stream put them there)."""
-
-    def __init__(self, device):
-        self.device = device
-        self.high = wp.zeros(1, dtype=wp.int32, device=device)
-
-    def detect_uploaded(self, frame, points, reflectivity, offset_s):
-        n = frame.point_count
-        out = wp.zeros(max(n, 1), dtype=wp.vec3, device=self.device)
-        count = wp.array([n], dtype=wp.int32, device=self.device)
-        wp.launch(_zero_counter, dim=1, outputs=[self.high], device=self.device)
-        wp.launch(_shift_and_count, dim=max(n, 1), inputs=[points, count, _ToyDetector.shift, 0.0],
-                  outputs=[out, self.high], device=self.device)
-        return out.numpy()[:n].copy(), int(self.high.numpy()[0])
-
-
-def test_uploaded_path_matches_reference(device):
-    class Pipe:
-        config = None
-
-        def __init__(self):
-            self.device = device
-            self.detector = _ToyUploaded(device)
-
-        def step(self, frame):
-            shifted, high = self.detector.detect(frame)
-            return frame.index, shifted, high
-
-    frames = _frames([40, 300, 35, 1200, 60], seed=9)
-    runner = StreamedRunner(Pipe(), capacity=16)
-    assert runner.stats.mode == "uploaded"
-    got = list(runner.run(frames))
-    assert [g[0] for g in got] == list(range(len(frames)))
-    for frame, (_, shifted, high) in zip(frames, got):
-        ref_shifted, ref_high = _reference(frame)
-        np.testing.assert_allclose(shifted, ref_shifted, rtol=0, atol=1e-6)
-        assert high == ref_high

@@ -11,7 +11,7 @@ import pytest
 from liswarm.config import Config
 from liswarm.errors import InputError
 from liswarm.frame import Frame
-from liswarm.runtime import PinnedRing, StreamedRunner
+from liswarm.runtime import CapturableDetector, PinnedRing, StreamedRunner
 
 
 def _frames(sizes, *, seed=0):
@@ -29,14 +29,26 @@ def _frames(sizes, *, seed=0):
 
 
 class _Recorder:
-    """Wraps a detector; keeps a copy of every frame's per-point cluster labels."""
+    """Wraps a detector (a `CapturableDetector` too); keeps a copy of every frame's per-point
+    cluster labels."""
 
     def __init__(self, detector):
         self._detector = detector
+        self.device = detector.device
         self.labels = []
 
-    def __getattr__(self, name):
-        return getattr(self._detector, name)
+    @property
+    def capturable(self):
+        return self._detector.capturable
+
+    def reserve(self, point_count):
+        return self._detector.reserve(point_count)
+
+    def graph_key(self):
+        return self._detector.graph_key()
+
+    def enqueue(self, points, reflectivity, offset_s, count):
+        self._detector.enqueue(points, reflectivity, offset_s, count)
 
     def _keep(self, frame, result):
         self.labels.append((frame.index, np.array(result.labels, copy=True)))
@@ -50,7 +62,8 @@ class _Recorder:
 
 
 class _DetectPipeline:
-    """The detection half of SwarmPipeline plus a stateful host stage (a running cluster count)."""
+    """The detection half of SwarmPipeline plus a stateful host stage (a running cluster count), in
+    the shape the streamed runtime drives (``detect`` on the device thread, ``process`` after)."""
 
     def __init__(self, device="cpu"):
         from liswarm.stages.detect import Detector
@@ -60,10 +73,15 @@ class _DetectPipeline:
         self.detector = Detector(self.config, device=device)
         self.seen = 0
 
-    def step(self, frame):
-        detection = self.detector.detect(frame)
+    def detect(self, frame):
+        return self.detector.detect(frame)
+
+    def process(self, frame, detection):
         self.seen += detection.clusters.cluster_count
         return frame.index, detection.clusters.cluster_count, detection.clusters.centroid.copy(), self.seen
+
+    def step(self, frame):
+        return self.process(frame, self.detect(frame))
 
 
 def _simulation(device, drones=16, seconds=0.8, seed=3):
@@ -104,6 +122,7 @@ def test_streamed_equals_step_on_simulated_show(device):
 
     streamed = SwarmPipeline(Config(), device=device)
     streamed.detector = rec_streamed = _Recorder(streamed.detector)
+    assert isinstance(rec_streamed, CapturableDetector)
     runner = StreamedRunner(streamed, ring_size=2)
     got = list(runner.run(lazy()))
 
@@ -159,8 +178,7 @@ class _SlowReader(_DetectPipeline):
     """A host stage that reads the per-point host copies only after the next frame's detection
     has had time to overwrite the detector's buffers."""
 
-    def step(self, frame):
-        detection = self.detector.detect(frame)
+    def process(self, frame, detection):
         time.sleep(0.05)
         return frame.index, np.array(detection.points, copy=True), np.array(detection.labels, copy=True)
 

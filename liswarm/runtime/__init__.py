@@ -1,9 +1,9 @@
 """Real-time streamed runtime (paper §4): pinned ring, copy stream, CUDA graphs, overlapped stages.
 
-    from liswarm.runtime import StreamedRunner
+    from liswarm.pipeline import SwarmPipeline
 
-    runner = StreamedRunner(SwarmPipeline(config, device="cuda:0"), ring_size=2)
-    for result in runner.run(frames):   # same results as pipeline.step(frame), in frame order
+    pipeline = SwarmPipeline(config, device="cuda:0")
+    for result in pipeline.run(frames, streamed=True):   # a StreamedRunner; same results as step()
         ...
 
 Pieces: `PinnedRing` (page-locked host slots), `FrameFeeder` (the source thread), `CopyStream`
@@ -16,9 +16,10 @@ from liswarm.runtime.ring import HostSlot, PinnedRing
 from liswarm.runtime.streamed import RuntimeStats, StreamedRunner
 from liswarm.runtime.feeder import FrameFeeder
 from liswarm.runtime.streams import CopyStream, DeviceInputs
-from liswarm.runtime.work import CapturedDetect, PlainDetect, UploadedDetect, is_capturable
+from liswarm.runtime.work import CapturableDetector, CapturedDetect, PlainDetect, is_capturable
 
 __all__ = [
+    "CapturableDetector",
     "CaptureLock",
     "CapturedDetect",
     "CopyStream",
@@ -30,6 +31,5 @@ __all__ = [
     "PlainDetect",
     "RuntimeStats",
     "StreamedRunner",
-    "UploadedDetect",
     "is_capturable",
 ]

@@ -1,34 +1,51 @@
-"""How the runtime drives a detector's device work: captured in a graph, or through ``detect``.
+"""How the runtime drives a pipeline's device work: a captured graph, or the pipeline's ``detect``.
 
-`CapturedDetect` needs a detector that splits a frame into capturable launches (the protocol
-below); `PlainDetect` works with any ``detect(frame) -> DetectionResult`` and still gets the pinned
-ring (its host→device copies read page-locked memory) and the overlap with host stages.
-
-Capturable-detector protocol (duck-typed)::
-
-    detector.capturable = True
-    detector.reserve(point_count) -> bool      # grow every buffer; True if any was reallocated
-    detector.graph_key() -> hashable           # what a captured graph depends on (capacities)
-    detector.enqueue(points, reflectivity, offset_s, count)
-        # device launches/copies only: no host reads, no allocation; inputs are capacity-long
-        # wp.arrays on the device and ``count`` a wp.array(int32) [1] holding the point count
-    detector.collect(frame) -> DetectionResult # host reads after the enqueued work (cluster rows)
+`CapturedDetect` needs a detector that splits a frame into capturable launches
+(`CapturableDetector`); `PlainDetect` calls the pipeline's ``detect(frame)`` and still gets the
+pinned ring (its host→device copies read page-locked memory) and the overlap with host stages.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 from liswarm.runtime.graph import GraphCache
 from liswarm.runtime.streams import CopyStream, DeviceInputs
 
-__all__ = ["CapturedDetect", "PlainDetect", "Submitted", "UploadedDetect", "is_capturable", "make_work"]
+__all__ = ["CapturableDetector", "CapturedDetect", "PlainDetect", "Submitted", "is_capturable", "make_work"]
+
+
+@runtime_checkable
+class CapturableDetector(Protocol):
+    """A detector whose per-frame device work can be captured in one CUDA graph and replayed.
+
+    ``enqueue`` does device launches and copies only (no host read, no allocation); its inputs
+    are capacity-long ``wp.array`` s on the device and ``count`` a ``wp.array(int32)`` [1] holding
+    the frame's point count. ``collect`` makes the host reads after the enqueued work.
+    """
+
+    @property
+    def capturable(self) -> bool:
+        """Whether ``enqueue`` works for the detector's configuration."""
+
+    def reserve(self, point_count: int) -> bool:
+        """Grows every buffer to ``point_count`` points; True if any was reallocated."""
+
+    def graph_key(self) -> Hashable:
+        """What a captured graph depends on (the capacities)."""
+
+    def enqueue(self, points, reflectivity, offset_s, count) -> None:
+        """Enqueues the whole detection of one frame."""
+
+    def collect(self, frame):
+        """The detection of the last enqueued frame (a `DetectionResult`)."""
 
 
 def is_capturable(detector) -> bool:
-    return bool(getattr(detector, "capturable", False)) and all(
-        callable(getattr(detector, name, None)) for name in ("reserve", "graph_key", "enqueue", "collect")
-    )
+    """Whether ``detector`` follows `CapturableDetector` and can capture with its configuration."""
+    return isinstance(detector, CapturableDetector) and bool(detector.capturable)
 
 
 @dataclass
@@ -39,25 +56,25 @@ class Submitted:
     inputs: DeviceInputs | None = None
     upload_event: object = None
     done_event: object = None
-    launched: bool = False
 
 
 class PlainDetect:
-    """Runs ``detector.detect`` on the slot's page-locked view of the frame."""
+    """Runs the pipeline's ``detect`` on the slot's page-locked view of the frame."""
 
     uploads_ahead = False  # detect() does its own copies: nothing to upload early
+    graphs = None
 
-    def __init__(self, detector):
-        self.detector = detector
+    def __init__(self, detect: Callable):
+        self.detect = detect
 
     def upload(self, slot) -> Submitted:
         return Submitted(slot)
 
     def launch(self, sub: Submitted):
-        sub.launched = True
+        pass
 
     def collect(self, sub: Submitted):
-        return self.detector.detect(sub.slot.view)
+        return self.detect(sub.slot.view)
 
 
 class CapturedDetect:
@@ -68,15 +85,17 @@ class CapturedDetect:
     compute that read it, so no host sync orders the streams.
 
     Args:
-        detector: an object with the capturable-detector protocol (module docstring).
+        detector: a `CapturableDetector`.
         device: Warp device.
         cuda_graph: capture and replay (True) or launch directly (False).
         capacity: initial points of the input buffers.
+        lock: the `CaptureLock` a capture holds exclusively.
     """
 
     uploads_ahead = True
 
-    def __init__(self, detector, *, device: str, cuda_graph: bool = True, capacity: int = 1 << 16, lock=None):
+    def __init__(self, detector: CapturableDetector, *, device: str, cuda_graph: bool = True,
+                 capacity: int = 1 << 16, lock=None):
         from liswarm.device import init_warp
 
         self._wp = wp = init_warp()
@@ -110,57 +129,16 @@ class CapturedDetect:
         self.graphs.launch(key, work, stream=self.compute, lock=self.lock)
         if self.compute is not None:
             sub.done_event = inputs.free = self.compute.record_event()
-        sub.launched = True
 
     def collect(self, sub: Submitted):
-        done = getattr(sub, "done_event", None)
-        if done is not None:
-            self._wp.synchronize_event(done)  # blocks this (device) thread only; releases the GIL
+        if sub.done_event is not None:
+            self._wp.synchronize_event(sub.done_event)  # blocks this (device) thread only; releases the GIL
         return self.detector.collect(sub.slot.frame)
 
 
-class UploadedDetect:
-    """Uploads on the copy stream ahead of time, then ``detector.detect_uploaded`` (plain launches).
-
-    For a detector that cannot be captured but can start from inputs already on the device::
-
-        detector.detect_uploaded(frame, points, reflectivity, offset_s) -> DetectionResult
-            # like detect(frame), the first frame.point_count rows already on the device
-
-    Frame k+1's copy overlaps frame k's compute; the device's current stream waits on the copy's
-    event before the detector's first launch.
-    """
-
-    uploads_ahead = True
-
-    def __init__(self, detector, *, device: str, capacity: int = 1 << 16):
-        self.detector = detector
-        self.device = device
-        self.copies = CopyStream(device=device)
-        self.inputs = [DeviceInputs(capacity, device=device) for _ in range(2)]
-        self._next = 0
-
-    def upload(self, slot) -> Submitted:
-        inputs = self.inputs[self._next]
-        self._next ^= 1
-        return Submitted(slot, inputs, self.copies.upload(slot, inputs))
-
-    def launch(self, sub: Submitted):
-        self.copies.order_compute_after(sub.upload_event)
-        sub.launched = True
-
-    def collect(self, sub: Submitted):
-        inputs = sub.inputs
-        result = self.detector.detect_uploaded(sub.slot.frame, inputs.points, inputs.reflectivity, inputs.offset_s)
-        inputs.free = self.copies.record_compute()
-        return result
-
-
-def make_work(detector, *, device: str, cuda_graph: bool = True, lock=None):
-    """`CapturedDetect` when the detector has the capture protocol, `UploadedDetect` when it can
-    start from device inputs, else `PlainDetect`."""
-    if is_capturable(detector):
-        return CapturedDetect(detector, device=device, cuda_graph=cuda_graph, lock=lock)
-    if callable(getattr(detector, "detect_uploaded", None)):
-        return UploadedDetect(detector, device=device)
-    return PlainDetect(detector)
+def make_work(pipeline, *, cuda_graph: bool = True, lock=None):
+    """`CapturedDetect` of ``pipeline.detector`` when it is capturable, else `PlainDetect` of
+    ``pipeline.detect``."""
+    if is_capturable(pipeline.detector):
+        return CapturedDetect(pipeline.detector, device=str(pipeline.device), cuda_graph=cuda_graph, lock=lock)
+    return PlainDetect(pipeline.detect)
