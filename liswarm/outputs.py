@@ -20,7 +20,7 @@ from liswarm.errors import InputError
 from liswarm.pipeline import STAGES, SwarmPipeline
 from liswarm.progress import progress
 from liswarm.report.viewer import open_viewer
-from liswarm.report.tables import DETECTION_COLUMNS, FAULT_COLUMNS, TRACK_COLUMNS, CsvTable
+from liswarm.tables import DETECTION_COLUMNS, FAULT_COLUMNS, TRACK_COLUMNS, TRAJECTORY_COLUMNS, CsvTable
 from liswarm.sources import Source
 
 __all__ = ["run_pipeline"]
@@ -206,14 +206,13 @@ def _write_trajectories(path: Path, table: dict, config: Config) -> dict:
     """Writes the smoothed trajectories; returns them (frame, track_id, x, y, z, time_s)."""
     from liswarm.tracking.trajectory import export_trajectories
 
-    rows = {k: np.asarray(table[k]) for k in ("time_s", "frame", "track_id", "x", "y", "z")}
+    rows = {k: np.asarray(table[k]) for k in TRAJECTORY_COLUMNS}
     rows["frame"] = rows["frame"].astype(np.int64)
     rows["track_id"] = rows["track_id"].astype(np.int64)
     smooth = export_trajectories(rows, sigma_frames=config.track.smoothing_sigma_frames) if len(rows["frame"]) else rows
-    cols = ("time_s", "frame", "track_id", "x", "y", "z")
-    with CsvTable(path, cols) as table_csv:
+    with CsvTable(path, TRAJECTORY_COLUMNS) as table_csv:
         if len(smooth["frame"]):
-            table_csv.append(**{c: smooth[c] for c in cols})
+            table_csv.append(**{c: smooth[c] for c in TRAJECTORY_COLUMNS})
     return smooth
 
 

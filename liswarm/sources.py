@@ -3,14 +3,13 @@
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 
 from liswarm.errors import InputError
+from liswarm.tables import read_table
 
 __all__ = ["Source", "open_source", "parse_scenario_spec"]
 
@@ -76,33 +75,14 @@ def _simulated(spec: str, *, device) -> Source:
     )
 
 
-def read_table_csv(path: Path) -> dict:
-    """A CSV with a header row as a dict of numpy arrays (numeric columns parsed)."""
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
-    if not rows:
-        raise InputError(f"{path}: empty table (no header)")
-    header, body = rows[0], rows[1:]
-    columns = {}
-    for j, name in enumerate(header):
-        raw = [r[j] for r in body if len(r) == len(header)]
-        if len(raw) != len(body):
-            raise InputError(f"{path}: a row has a different number of fields than the header")
-        try:
-            columns[name] = np.array([float(v) for v in raw])
-        except ValueError:
-            columns[name] = np.array(raw, dtype=object)
-    return columns
-
-
 def _recording(folder: Path, *, frame_period_s: float, reader) -> Source:
     from liswarm.io import read_frames
 
     frames_dir = folder / "frames"
-    truth = read_table_csv(folder / "truth.csv") if (folder / "truth.csv").is_file() else None
+    truth = read_table(folder / "truth.csv") if (folder / "truth.csv").is_file() else None
     faults = None
     if (folder / "faults.csv").is_file():
-        table = read_table_csv(folder / "faults.csv")
+        table = read_table(folder / "faults.csv")
         keys = list(table)
         faults = [{k: table[k][i] for k in keys} for i in range(len(table[keys[0]]) if keys else 0)]
     count = len(sorted(p for p in frames_dir.iterdir() if p.is_file())) if frames_dir.is_dir() else None

@@ -51,7 +51,7 @@ def write_ros2_bag(path, frames, **kwargs):
 
 
 def write_table(rows, path):
-    """A dict of equal-length columns as .csv or .parquet; see `liswarm.io.tables.write_table`."""
-    from liswarm.io.tables import write_table as _write
+    """A dict of equal-length columns as .csv or .parquet; see `liswarm.tables.write_table`."""
+    from liswarm.tables import write_table as _write
 
     return _write(rows, path)

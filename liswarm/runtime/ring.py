@@ -13,6 +13,7 @@ import threading
 
 import numpy as np
 
+from liswarm.capacity import grown_capacity
 from liswarm.errors import InputError
 from liswarm.frame import Frame
 
@@ -59,13 +60,13 @@ class HostSlot:
         self._count_np = self.count.numpy()
 
     def fill(self, frame: Frame) -> bool:
-        """Copies ``frame`` into the slot (growing it x1.5 or to the frame); True if it grew."""
+        """Copies ``frame`` into the slot (growing it by `grown_capacity`); True if it grew."""
         if not isinstance(frame, Frame):
             raise InputError(f"frame source: expected liswarm.Frame items, got {type(frame).__name__}")
         n = frame.point_count
         grew = n > self.capacity
         if grew:
-            self._allocate(max(n, int(self.capacity * 1.5) + 1))
+            self._allocate(grown_capacity(n, self.capacity))
         np.copyto(self._points_np[:n], frame.points)
         np.copyto(self._refl_np[:n], frame.reflectivity)
         np.copyto(self._offset_np[:n], frame.offset_s)

@@ -8,6 +8,8 @@ device there are no streams: copies are plain and synchronous and events are Non
 
 from __future__ import annotations
 
+from liswarm.capacity import grown_capacity
+
 __all__ = ["CopyStream", "DeviceInputs"]
 
 
@@ -30,11 +32,11 @@ class DeviceInputs:
         self.reserve(max(int(capacity), 1))
 
     def reserve(self, count: int) -> bool:
-        """Grows the buffers to ``count`` points (x1.5 at least); True if they were reallocated."""
+        """Grows the buffers to ``count`` points (`liswarm.capacity.grown_capacity`); True if they were reallocated."""
         if count <= self.capacity:
             return False
         wp, dev = self._wp, self.device
-        capacity = max(int(count), int(self.capacity * 1.5) + 1) if self.capacity else int(count)
+        capacity = grown_capacity(count, self.capacity)
         self.capacity = capacity
         self.points = wp.zeros(capacity, dtype=wp.vec3, device=dev)
         self.reflectivity = wp.zeros(capacity, dtype=wp.float32, device=dev)

@@ -13,32 +13,17 @@ Layout of ``out_dir``::
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 from pathlib import Path
 
 import numpy as np
 
 from liswarm.errors import InputError
+from liswarm.tables import INJECTED_FAULT_COLUMNS, OBJECT_COLUMNS, write_table
 
 __all__ = ["write_recording"]
 
 _FORMATS = ("pcd", "las", "laz", "lvx2", "ros2")
-
-
-def _write_csv(path: Path, cols: dict, *, decimals: int = 4) -> Path:
-    names = list(cols)
-    data = []
-    for v in cols.values():
-        v = np.asarray(v)
-        if v.dtype.kind == "f":
-            v = np.round(v, decimals)
-        data.append(v.tolist())
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(names)
-        w.writerows(zip(*data))
-    return path
 
 
 def write_recording(sim, out_dir, *, fmt: str = "pcd", progress: bool = False) -> Path:
@@ -70,15 +55,10 @@ def write_recording(sim, out_dir, *, fmt: str = "pcd", progress: bool = False) -
     target = out / "frames" if fmt in ("pcd", "ros2") else out
     write_frames(frames(), target, fmt=fmt, frame_period_s=sim.frame_period_s)
     np.savez_compressed(out / "point_labels.npz", **labels)
-    _write_csv(out / "truth.csv", sim.truth)
-    obj = sim.objects
-    _write_csv(out / "objects.csv", {k: obj[k] for k in ("object_id", "kind", "species", "span_m", "reflectivity")})
-    faults = sim.faults
-    _write_csv(out / "faults.csv", {
-        "time_s": [f.time_s for f in faults], "object_id": [f.object_id for f in faults],
-        "kind": [f.kind for f in faults], "x": [f.x for f in faults], "y": [f.y for f in faults],
-        "z": [f.z for f in faults], "detail": [f.detail for f in faults],
-    })
+    write_table(sim.truth, out / "truth.csv", decimals=4)
+    write_table({k: sim.objects[k] for k in OBJECT_COLUMNS}, out / "objects.csv", decimals=4)
+    write_table({k: [getattr(f, k) for f in sim.faults] for k in INJECTED_FAULT_COLUMNS}, out / "faults.csv",
+                decimals=4)
     if sim.plan is not None:
         times = np.arange(sim.frame_count) * sim.frame_period_s
         np.savez_compressed(out / "plan.npz", times_s=times, drone_ids=sim.plan.drone_ids,
