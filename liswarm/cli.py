@@ -21,6 +21,9 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    # plain click help: flags show no value placeholder (rich mode prints "<bool>" beside them)
+    # and "[s]" or "[m]" in a help text stays text (rich mode takes them for style tags)
+    rich_markup_mode=None,
 )
 
 
@@ -32,7 +35,8 @@ def _version(value: bool):
 
 @app.callback()
 def _root(
-    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Print the version and exit."),
 ):
     """liswarm: LiDAR drone-swarm detection and tracking on Warp (CUDA or CPU)."""
 

@@ -2,48 +2,31 @@
 
 Writes detections.csv, tracks.csv, faults.csv, trajectories.csv, summary.json, config.toml and the
 report (report.png, report.html). With truth (simulated input) summary.json gains MOT metrics and
-fault matching.
+fault matching. The folder is written whole at the end (`liswarm.output_folder`), or in place for a
+live source; Ctrl-C ends the run with the rows so far, the trajectories of what was seen and a
+summary marked ``"interrupted": true``, then raises `liswarm.errors.Interrupted`.
 """
 
 from __future__ import annotations
 
 import itertools
-import json
-import platform
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from liswarm.config import Config, write_config
-from liswarm.errors import InputError
+from liswarm.errors import InputError, Interrupted
+from liswarm.output_folder import OutputFolder, check_output_folder
 from liswarm.pipeline import STAGES, SwarmPipeline
-from liswarm.progress import progress
+from liswarm.progress import phase, progress
 from liswarm.report.viewer import open_viewer
-from liswarm.tables import DETECTION_COLUMNS, FAULT_COLUMNS, TRACK_COLUMNS, TRAJECTORY_COLUMNS, CsvTable
+from liswarm.run_summary import DroppedRows, stage_stats, track_metrics, versions, write_summary
 from liswarm.sources import Source
+from liswarm.tables import DETECTION_COLUMNS, FAULT_COLUMNS, TRACK_COLUMNS, TRAJECTORY_COLUMNS, CsvTable
 
 __all__ = ["run_pipeline"]
-
-
-def _versions() -> dict:
-    import importlib.metadata as md
-
-    out = {"python": platform.python_version()}
-    for name in ("liswarm", "warp-lang", "numpy", "scipy", "torch"):
-        try:
-            out[name] = md.version(name)
-        except md.PackageNotFoundError:
-            out[name] = None
-    return out
-
-
-def _stage_stats(samples: dict[str, list[float]]) -> dict:
-    return {
-        name: {"median_ms": float(np.median(v)), "p95_ms": float(np.percentile(v, 95)), "frames": len(v)}
-        for name, v in samples.items()
-        if v
-    }
 
 
 def _reported_tracks(arrays: dict) -> dict:
@@ -53,6 +36,68 @@ def _reported_tracks(arrays: dict) -> dict:
         return {}
     keep = np.isin(arrays["state"], ("confirmed", "lost"))
     return {name: column[keep] for name, column in arrays.items()}
+
+
+@dataclass
+class _RunRecord:
+    """What the frame loop saw: counts, stage times, the reported track rows and fault events."""
+
+    frames: int = 0
+    points: int = 0
+    timings: dict = field(default_factory=lambda: {name: [] for name in (*STAGES, "total")})
+    hyp_rows: list = field(default_factory=list)  # frame, track_id, x, y, z (for metrics and the report)
+    hyp_labels: list = field(default_factory=list)
+    fault_events: list = field(default_factory=list)
+    dropped: DroppedRows = field(default_factory=DroppedRows)
+    interrupted: bool = False
+
+    def hyps(self) -> tuple[np.ndarray, np.ndarray]:
+        hyps = np.concatenate(self.hyp_rows) if self.hyp_rows else np.zeros((0, 5))
+        labels = np.concatenate(self.hyp_labels) if self.hyp_labels else np.zeros(0, dtype=object)
+        return hyps, labels
+
+
+class _RowWriters:
+    """detections.csv, tracks.csv and faults.csv, one frame's rows at a time."""
+
+    def __init__(self, folder: Path, *, flush: bool):
+        self.flush = flush  # in place: each frame's rows reach the file (a reader follows the run)
+        self.detections = CsvTable(folder / "detections.csv", DETECTION_COLUMNS)
+        self.tracks = CsvTable(folder / "tracks.csv", TRACK_COLUMNS)
+        self.faults = CsvTable(folder / "faults.csv", FAULT_COLUMNS)
+
+    def write(self, result, record: _RunRecord) -> None:
+        index, d = result.index, result.detections
+        if len(d.points):
+            self.detections.append(
+                time_s=d.time_s, frame=index, cluster=d.cluster,
+                x=d.position[:, 0], y=d.position[:, 1], z=d.position[:, 2],
+                size_x=d.size[:, 0], size_y=d.size[:, 1], size_z=d.size[:, 2],
+                points=d.points, label=d.label, score=d.score,
+            )
+        # the tracker's arrays as they are: no per-track objects on the way to the CSV
+        shown = _reported_tracks(result.track_arrays)
+        if shown and len(shown["track_id"]):
+            pos, vel, ids = shown["position"], shown["velocity"], shown["track_id"]
+            labels = shown["label"].astype(object)
+            self.tracks.append(
+                time_s=result.time_s, frame=index, track_id=ids,
+                x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2],
+                label=labels, score=shown["score"], points=shown["points"],
+            )
+            record.hyp_rows.append(np.column_stack([np.full(len(ids), index), ids, pos]))
+            record.hyp_labels.append(labels)
+        for ev in result.faults:
+            self.faults.append(time_s=ev.time_s, track_id=ev.track_id, kind=ev.kind, x=ev.x, y=ev.y, z=ev.z,
+                               detail=ev.detail)
+            record.fault_events.append(ev)
+        if self.flush:
+            for table in (self.detections, self.tracks, self.faults):
+                table.flush()
+
+    def close(self) -> None:
+        for table in (self.detections, self.tracks, self.faults):
+            table.close()
 
 
 def run_pipeline(
@@ -65,113 +110,151 @@ def run_pipeline(
     report: bool = True,
     max_frames: int | None = None,
     rerun_path: str | Path | None = None,
+    in_place: bool | None = None,
 ) -> dict:
-    """Runs every frame of ``source`` and writes the outputs; returns the summary dict."""
+    """Runs every frame of ``source`` and writes the outputs; returns the summary dict.
+
+    Args:
+        source: the frames (and, for simulated input, the truth).
+        out_dir: the output folder (`liswarm.output_folder.check_output_folder` rules).
+        config: the effective configuration (default: `Config()`).
+        device: Warp device for the kernels and the classifier.
+        show_progress: a progress bar and a line per phase on stderr.
+        report: also write report.png and report.html.
+        max_frames: stop after this many frames.
+        rerun_path: also write a rerun .rrd recording there.
+        in_place: write into ``out_dir`` as the run goes (summary.json ``"complete": false`` until it
+            ends) instead of staging it and moving it into place at the end; None = ``source.live``.
+
+    Raises:
+        InputError: an unusable output folder, a bad input, or no frame at all.
+        Interrupted: Ctrl-C during the frame loop (after the folder was written).
+    """
     config = config or Config()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    write_config(config, out)
-    pipeline = SwarmPipeline(config, device=device, plan=source.plan)
-    viewer = open_viewer(rerun_path)
-
-    timings: dict[str, list[float]] = {name: [] for name in STAGES}
-    timings["total"] = []
-    hyp_rows: list[np.ndarray] = []  # frame, track_id, x, y, z (kept for metrics and the report)
-    hyp_labels: list[np.ndarray] = []
-    fault_events = []
-    frames = points = 0
-    frame_times: list[float] = []
-    wall0 = time.perf_counter()
-
-    with CsvTable(out / "detections.csv", DETECTION_COLUMNS) as det_csv, CsvTable(
-        out / "tracks.csv", TRACK_COLUMNS
-    ) as trk_csv, CsvTable(out / "faults.csv", FAULT_COLUMNS) as flt_csv:
-        total = source.frame_count if max_frames is None else min(source.frame_count or max_frames, max_frames)
-        frames_in = source.frames if max_frames is None else itertools.islice(source.frames, max_frames)
-        results = pipeline.run(frames_in)
-        t_last = time.perf_counter()
-        for result in progress(results, total=total, description="tracking", enabled=show_progress):
-            now = time.perf_counter()
-            # streamed: the time between results is the sustained per-frame cost
-            timings["total"].append((now - t_last) * 1e3)
-            t_last = now
-            for name, ms in result.timings_ms.items():
-                timings.setdefault(name, []).append(ms)
-            viewer.log_frame(result.frame, result)
-            frames += 1
-            points += result.points_in
-            frame_times.append(result.time_s)
-            index = result.index
-
-            d = result.detections
-            if len(d.points):
-                det_csv.append(
-                    time_s=d.time_s, frame=index, cluster=d.cluster,
-                    x=d.position[:, 0], y=d.position[:, 1], z=d.position[:, 2],
-                    size_x=d.size[:, 0], size_y=d.size[:, 1], size_z=d.size[:, 2],
-                    points=d.points, label=d.label, score=d.score,
-                )
-            # the tracker's arrays as they are: no per-track objects on the way to the CSV
-            shown = _reported_tracks(result.track_arrays)
-            if shown and len(shown["track_id"]):
-                pos, vel, ids = shown["position"], shown["velocity"], shown["track_id"]
-                labels = shown["label"].astype(object)
-                trk_csv.append(
-                    time_s=result.time_s, frame=index, track_id=ids,
-                    x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2],
-                    label=labels, score=shown["score"], points=shown["points"],
-                )
-                hyp_rows.append(np.column_stack([np.full(len(ids), index), ids, pos]))
-                hyp_labels.append(labels)
-            for ev in result.faults:
-                flt_csv.append(time_s=ev.time_s, track_id=ev.track_id, kind=ev.kind, x=ev.x, y=ev.y, z=ev.z, detail=ev.detail)
-                fault_events.append(ev)
-
-    viewer.close()
-    if frames == 0:
-        raise InputError(f"{source.description}: no frames to process")
-
-    hyps = np.concatenate(hyp_rows) if hyp_rows else np.zeros((0, 5))
-    labels = np.concatenate(hyp_labels) if hyp_labels else np.zeros(0, dtype=object)
-    # the offline table: coasting rows, tentative frames of tracks later confirmed, gaps between
-    # detections on straight lines; then Gaussian-smoothed into trajectories.csv (paper §3.3)
-    offline = _offline_tracks(pipeline.tracker)
-    trajectories = _write_trajectories(out / "trajectories.csv", offline, config)
-
-    summary = {
-        "input": source.description,
-        "frames": frames,
-        "points": int(points),
-        **_label_counts(hyps, labels),
-        "tracks": int(len(np.unique(hyps[:, 1]))) if len(hyps) else 0,
-        "faults": len(fault_events),
-        "fault_kinds": {k: sum(e.kind == k for e in fault_events) for k in sorted({e.kind for e in fault_events})},
-        "timings": _stage_stats(timings),
-        "wall_s": time.perf_counter() - wall0,
-        "device": pipeline.device,
-        "versions": _versions(),
-        "config": config.to_dict(),
-    }
-    if source.truth is not None:
-        # exported trajectories (the offline product) and the live filter state (tracks.csv)
-        summary["metrics"] = _track_metrics(source.truth, _trajectory_rows(trajectories))
-        summary["metrics_live"] = _track_metrics(source.truth, _live_rows(hyps, labels))
-    if source.faults is not None:
-        summary["fault_match"] = _fault_metrics(source.faults, fault_events)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
-    if report:
-        from liswarm.report.figures import write_report
-
-        write_report(out, summary=summary, hyps=hyps, labels=labels, faults=fault_events, truth_faults=source.faults)
+    check_output_folder(out_dir, option="output folder")
+    folder = OutputFolder(out_dir, in_place=source.live if in_place is None else in_place)
+    try:
+        summary = _run(source, folder, config, device=device, show_progress=show_progress, report=report,
+                       max_frames=max_frames, rerun_path=rerun_path)
+    except BaseException:
+        folder.discard()
+        raise
+    folder.commit()
+    if summary["interrupted"]:
+        raise Interrupted(summary["frames"])
     return summary
 
 
-def _json_default(value):
-    if hasattr(value, "item"):
-        return value.item()
-    if isinstance(value, (np.ndarray, tuple)):
-        return list(value)
-    return str(value)
+def _run(source: Source, folder: OutputFolder, config: Config, *, device, show_progress: bool, report: bool,
+         max_frames: int | None, rerun_path) -> dict:
+    out = folder.path
+    write_config(config, out)
+    if folder.in_place:
+        write_summary(out / "summary.json", {"input": source.description, "complete": False, "interrupted": False})
+    with phase("loading the pipeline", enabled=show_progress):
+        pipeline = SwarmPipeline(config, device=device, plan=source.plan)
+    viewer = open_viewer(rerun_path)
+    wall0 = time.perf_counter()
+    writers = _RowWriters(out, flush=folder.in_place)
+    try:
+        record = _frame_loop(pipeline, source, writers, viewer, max_frames=max_frames, show_progress=show_progress)
+    finally:
+        writers.close()
+        viewer.close()
+    if record.frames == 0 and not record.interrupted:
+        raise InputError(f"{source.description}: no frames to process")
+    message = record.dropped.message()
+    if message:
+        import sys
+
+        print(f"liswarm: {message}", file=sys.stderr)
+    # the offline table: coasting rows, tentative frames of tracks later confirmed, gaps between
+    # detections on straight lines; then Gaussian-smoothed into trajectories.csv (paper §3.3)
+    with phase("trajectories", enabled=show_progress):
+        trajectories = _write_trajectories(out / "trajectories.csv", _offline_tracks(pipeline.tracker), config)
+    summary = _summary(source, record, pipeline, config, wall0)
+    if not record.interrupted:  # metrics of part of a show against the whole show's truth mislead
+        _score(summary, source, record, trajectories, show_progress=show_progress)
+    write_summary(out / "summary.json", summary)
+    if report and not record.interrupted:
+        from liswarm.report.figures import write_report
+
+        hyps, labels = record.hyps()
+        with phase("report", enabled=show_progress):
+            write_report(out, summary=summary, hyps=hyps, labels=labels, faults=record.fault_events,
+                         truth_faults=source.faults)
+    return summary
+
+
+def _frame_loop(pipeline, source: Source, writers: _RowWriters, viewer, *, max_frames, show_progress) -> _RunRecord:
+    """Every frame through the pipeline into the row writers; Ctrl-C ends it with what was seen."""
+    record = _RunRecord()
+    total = source.frame_count if max_frames is None else min(source.frame_count or max_frames, max_frames)
+    frames_in = source.frames if max_frames is None else itertools.islice(source.frames, max_frames)
+    results = pipeline.run(frames_in)
+    t_last = time.perf_counter()
+    bar = progress(results, total=total, description="tracking", enabled=show_progress)
+    try:
+        for result in bar:
+            now = time.perf_counter()
+            # streamed: the time between results is the sustained per-frame cost
+            record.timings["total"].append((now - t_last) * 1e3)
+            t_last = now
+            for name, ms in result.timings_ms.items():
+                record.timings.setdefault(name, []).append(ms)
+            viewer.log_frame(result.frame, result)
+            writers.write(result, record)
+            record.dropped.add(result.frame)
+            record.frames += 1
+            record.points += result.points_in
+    except KeyboardInterrupt:
+        record.interrupted = True
+    finally:
+        bar.close()
+        close = getattr(results, "close", None)
+        if close is not None:  # the streamed runtime's threads stop here
+            close()
+    return record
+
+
+def _summary(source: Source, record: _RunRecord, pipeline, config: Config, wall0: float) -> dict:
+    """summary.json without the truth metrics (`_score`)."""
+    hyps, labels = record.hyps()
+    events = record.fault_events
+    return {
+        "input": source.description,
+        "complete": not record.interrupted,
+        "interrupted": record.interrupted,
+        "frames": record.frames,
+        "points": int(record.points),
+        **_label_counts(hyps, labels),
+        "tracks": int(len(np.unique(hyps[:, 1]))) if len(hyps) else 0,
+        "faults": len(events),
+        "fault_kinds": {k: sum(e.kind == k for e in events) for k in sorted({e.kind for e in events})},
+        "dropped_rows": record.dropped.summary(),
+        "timings": stage_stats(record.timings),
+        "wall_s": time.perf_counter() - wall0,
+        "device": pipeline.device,
+        "versions": versions(),
+        "config": config.to_dict(),
+    }
+
+
+def _score(summary: dict, source: Source, record: _RunRecord, trajectories: dict, *, show_progress: bool) -> None:
+    """Adds MOT metrics and fault matching against the source's truth (when it has one)."""
+    if source.truth is not None:
+        hyps, labels = record.hyps()
+        with phase("tracking metrics (MOT, HOTA)", enabled=show_progress):
+            # exported trajectories (the offline product) and the live filter state (tracks.csv)
+            summary["metrics"] = track_metrics(source.truth, _trajectory_rows(trajectories))
+            summary["metrics_live"] = track_metrics(source.truth, _live_rows(hyps, labels))
+        if summary["metrics"] is None:
+            summary["metrics_note"] = "no drone in view: tracking metrics are undefined (null)"
+    if source.faults is not None:
+        from liswarm.eval.faults import match_faults
+
+        with phase("fault matching", enabled=show_progress):
+            summary["fault_match"] = match_faults(source.faults, record.fault_events)
 
 
 def _label_counts(hyps: np.ndarray, labels: np.ndarray) -> dict:
@@ -216,15 +299,6 @@ def _write_trajectories(path: Path, table: dict, config: Config) -> dict:
     return smooth
 
 
-def _track_metrics(truth: dict, rows: dict) -> dict:
-    """MOT metrics of drone tracks (rows: frame, id, x, y, z) against the drones the sensor saw
-    (`liswarm.eval.truth.observed_drones`)."""
-    from liswarm.eval.mot import score_tracks
-    from liswarm.eval.truth import observed_drones
-
-    return score_tracks(observed_drones(truth), rows)
-
-
 def _live_rows(hyps: np.ndarray, labels: np.ndarray) -> dict:
     drone = np.asarray(labels).astype(str) != "bird"
     return {"frame": hyps[drone, 0].astype(int), "id": hyps[drone, 1].astype(int),
@@ -234,9 +308,3 @@ def _live_rows(hyps: np.ndarray, labels: np.ndarray) -> dict:
 def _trajectory_rows(traj: dict) -> dict:
     return {"frame": np.asarray(traj["frame"]).astype(int), "id": np.asarray(traj["track_id"]).astype(int),
             "x": np.asarray(traj["x"], float), "y": np.asarray(traj["y"], float), "z": np.asarray(traj["z"], float)}
-
-
-def _fault_metrics(injected: list, detected: list) -> dict:
-    from liswarm.eval.faults import match_faults
-
-    return match_faults(injected, detected)

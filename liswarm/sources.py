@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,7 +12,7 @@ from pathlib import Path
 from liswarm.errors import InputError
 from liswarm.tables import read_table
 
-__all__ = ["Source", "open_source", "parse_scenario_spec"]
+__all__ = ["Source", "open_source", "parse_scenario_spec", "scenario_config"]
 
 
 @dataclass
@@ -25,6 +26,8 @@ class Source:
         truth: per object per frame rows (dict of arrays: frame, time_s, object_id, kind, x, y, z, ...).
         faults: injected fault events (time_s, object_id, kind, x, y, z).
         plan: the show plan (``.positions(t_s)``), when known.
+        live: frames arrive as they happen, with no end known (a sensor stream): a run writes its
+            outputs in place as it goes (`liswarm.outputs.run_pipeline`).
     """
 
     frames: Iterable
@@ -33,6 +36,7 @@ class Source:
     truth: dict | None = None
     faults: list | None = None
     plan: object | None = None
+    live: bool = False
 
 
 def parse_scenario_spec(spec: str) -> dict:
@@ -54,6 +58,18 @@ def parse_scenario_spec(spec: str) -> dict:
     return values
 
 
+def scenario_config(option_names: str = "--{}", **values):
+    """A `ScenarioConfig` of ``values`` whose error messages name the CLI options
+    (``option_names`` formats a field name: "--{}" gives --replicate-to) instead of internal names."""
+    from liswarm.sim import ScenarioConfig
+
+    try:
+        return ScenarioConfig(**values)
+    except InputError as err:
+        text = re.sub(r"ScenarioConfig\.(\w+)", lambda m: option_names.format(m.group(1).replace("_", "-")), str(err))
+        raise InputError(text) from None
+
+
 def _simulated(spec: str, *, device) -> Source:
     import dataclasses
 
@@ -64,7 +80,7 @@ def _simulated(spec: str, *, device) -> Source:
     unknown = sorted(set(values) - names)
     if unknown:
         raise InputError(f"scenario {spec!r}: unknown parameter {unknown[0]!r} (valid: {', '.join(sorted(names))})")
-    sim = simulate(ScenarioConfig(**values), device=device)
+    sim = simulate(scenario_config("sim:{}", **values), device=device)
     return Source(
         frames=sim.frames(),
         frame_count=sim.frame_count,

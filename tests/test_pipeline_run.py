@@ -127,7 +127,7 @@ def test_demo_small_show_writes_outputs_with_truth_metrics(tmp_path, capsys):
 
 
 def test_demo_rejects_bad_values(tmp_path, capsys):
-    assert main(["demo", "--drones", "0", "--out", str(tmp_path / "d")]) == 2
+    assert main(["demo", "--drones", "-1", "--out", str(tmp_path / "d")]) == 2
     assert "--drones" in capsys.readouterr().err
     assert main(["demo", "--seconds", "-1", "--out", str(tmp_path / "d")]) == 2
     assert "--seconds" in capsys.readouterr().err

@@ -21,9 +21,9 @@ import numpy as np
 from liswarm.errors import InputError
 from liswarm.tables import INJECTED_FAULT_COLUMNS, OBJECT_COLUMNS, write_table
 
-__all__ = ["write_recording"]
+__all__ = ["FORMATS", "write_recording"]
 
-_FORMATS = ("pcd", "las", "laz", "lvx2", "ros2")
+FORMATS = ("pcd", "las", "laz", "lvx2", "ros2")
 
 
 def write_recording(sim, out_dir, *, fmt: str = "pcd", progress: bool = False) -> Path:
@@ -41,8 +41,8 @@ def write_recording(sim, out_dir, *, fmt: str = "pcd", progress: bool = False) -
     from liswarm.io import write_frames
     from liswarm.progress import progress as bar
 
-    if fmt not in _FORMATS:
-        raise InputError(f"fmt: unknown recording format {fmt!r} (valid: {', '.join(_FORMATS)})")
+    if fmt not in FORMATS:
+        raise InputError(f"recording format: unknown format {fmt!r} (valid: {', '.join(FORMATS)})")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     labels: dict[str, np.ndarray] = {}
