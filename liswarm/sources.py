@@ -3,16 +3,16 @@
 
 from __future__ import annotations
 
-import csv
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 
 from liswarm.errors import InputError
+from liswarm.tables import read_table
 
-__all__ = ["Source", "open_source", "parse_scenario_spec"]
+__all__ = ["Source", "open_source", "parse_scenario_spec", "scenario_config"]
 
 
 @dataclass
@@ -28,6 +28,8 @@ class Source:
         plan: the show plan (``.positions(t_s)``), when known.
         sensor: the recording's `liswarm.config.SensorConfig` (scan pattern, pose), when known
             (simulated input); `Config.with_sensor` makes it the run's [sensor] section.
+        live: frames arrive as they happen, with no end known (a sensor stream): a run writes its
+            outputs in place as it goes (`liswarm.outputs.run_pipeline`).
     """
 
     frames: Iterable
@@ -37,6 +39,7 @@ class Source:
     faults: list | None = None
     plan: object | None = None
     sensor: object | None = None
+    live: bool = False
 
 
 def parse_scenario_spec(spec: str) -> dict:
@@ -58,6 +61,18 @@ def parse_scenario_spec(spec: str) -> dict:
     return values
 
 
+def scenario_config(option_names: str = "--{}", **values):
+    """A `ScenarioConfig` of ``values`` whose error messages name the CLI options
+    (``option_names`` formats a field name: "--{}" gives --replicate-to) instead of internal names."""
+    from liswarm.sim import ScenarioConfig
+
+    try:
+        return ScenarioConfig(**values)
+    except InputError as err:
+        text = re.sub(r"ScenarioConfig\.(\w+)", lambda m: option_names.format(m.group(1).replace("_", "-")), str(err))
+        raise InputError(text) from None
+
+
 def _simulated(spec: str, *, device) -> Source:
     import dataclasses
 
@@ -68,7 +83,7 @@ def _simulated(spec: str, *, device) -> Source:
     unknown = sorted(set(values) - names)
     if unknown:
         raise InputError(f"scenario {spec!r}: unknown parameter {unknown[0]!r} (valid: {', '.join(sorted(names))})")
-    sim = simulate(ScenarioConfig(**values), device=device)
+    sim = simulate(scenario_config("sim:{}", **values), device=device)
     return Source(
         frames=sim.frames(),
         frame_count=sim.frame_count,
@@ -78,25 +93,6 @@ def _simulated(spec: str, *, device) -> Source:
         plan=sim.plan,
         sensor=sim.sensor.config_section(),
     )
-
-
-def read_table_csv(path: Path) -> dict:
-    """A CSV with a header row as a dict of numpy arrays (numeric columns parsed)."""
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
-    if not rows:
-        raise InputError(f"{path}: empty table (no header)")
-    header, body = rows[0], rows[1:]
-    columns = {}
-    for j, name in enumerate(header):
-        raw = [r[j] for r in body if len(r) == len(header)]
-        if len(raw) != len(body):
-            raise InputError(f"{path}: a row has a different number of fields than the header")
-        try:
-            columns[name] = np.array([float(v) for v in raw])
-        except ValueError:
-            columns[name] = np.array(raw, dtype=object)
-    return columns
 
 
 def _recorded_sensor(folder: Path):
@@ -115,10 +111,10 @@ def _recording(folder: Path, *, frame_period_s: float, reader) -> Source:
     from liswarm.io import read_frames
 
     frames_dir = folder / "frames"
-    truth = read_table_csv(folder / "truth.csv") if (folder / "truth.csv").is_file() else None
+    truth = read_table(folder / "truth.csv") if (folder / "truth.csv").is_file() else None
     faults = None
     if (folder / "faults.csv").is_file():
-        table = read_table_csv(folder / "faults.csv")
+        table = read_table(folder / "faults.csv")
         keys = list(table)
         faults = [{k: table[k][i] for k in keys} for i in range(len(table[keys[0]]) if keys else 0)]
     count = len(list(frames_dir.glob("frame_*.pcd"))) or None  # one file a frame (other formats: unknown)

@@ -1,0 +1,310 @@
+"""`run_pipeline`: a source through `SwarmPipeline` into the output folder of DESIGN.md.
+
+Writes detections.csv, tracks.csv, faults.csv, trajectories.csv, summary.json, config.toml and the
+report (report.png, report.html). With truth (simulated input) summary.json gains MOT metrics and
+fault matching. The folder is written whole at the end (`liswarm.output_folder`), or in place for a
+live source; Ctrl-C ends the run with the rows so far, the trajectories of what was seen and a
+summary marked ``"interrupted": true``, then raises `liswarm.errors.Interrupted`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from liswarm.config import Config, write_config
+from liswarm.errors import InputError, Interrupted
+from liswarm.output_folder import OutputFolder, check_output_folder
+from liswarm.pipeline import STAGES, SwarmPipeline
+from liswarm.progress import phase, progress
+from liswarm.report.viewer import open_viewer
+from liswarm.run_summary import DroppedRows, stage_stats, track_metrics, versions, write_summary
+from liswarm.sources import Source
+from liswarm.tables import DETECTION_COLUMNS, FAULT_COLUMNS, TRACK_COLUMNS, TRAJECTORY_COLUMNS, CsvTable
+
+__all__ = ["run_pipeline"]
+
+
+def _reported_tracks(arrays: dict) -> dict:
+    """The rows of a frame's track arrays (`Tracker.step`) that go to tracks.csv: confirmed
+    tracks, hit this frame or coasting ("lost")."""
+    if not arrays:
+        return {}
+    keep = np.isin(arrays["state"], ("confirmed", "lost"))
+    return {name: column[keep] for name, column in arrays.items()}
+
+
+@dataclass
+class _RunRecord:
+    """What the frame loop saw: counts, stage times, the reported track rows and fault events."""
+
+    frames: int = 0
+    points: int = 0
+    timings: dict = field(default_factory=lambda: {name: [] for name in (*STAGES, "total")})
+    hyp_rows: list = field(default_factory=list)  # frame, track_id, x, y, z (for metrics and the report)
+    hyp_labels: list = field(default_factory=list)
+    fault_events: list = field(default_factory=list)
+    dropped: DroppedRows = field(default_factory=DroppedRows)
+    interrupted: bool = False
+
+    def hyps(self) -> tuple[np.ndarray, np.ndarray]:
+        hyps = np.concatenate(self.hyp_rows) if self.hyp_rows else np.zeros((0, 5))
+        labels = np.concatenate(self.hyp_labels) if self.hyp_labels else np.zeros(0, dtype=object)
+        return hyps, labels
+
+
+class _RowWriters:
+    """detections.csv, tracks.csv and faults.csv, one frame's rows at a time."""
+
+    def __init__(self, folder: Path, *, flush: bool):
+        self.flush = flush  # in place: each frame's rows reach the file (a reader follows the run)
+        self.detections = CsvTable(folder / "detections.csv", DETECTION_COLUMNS)
+        self.tracks = CsvTable(folder / "tracks.csv", TRACK_COLUMNS)
+        self.faults = CsvTable(folder / "faults.csv", FAULT_COLUMNS)
+
+    def write(self, result, record: _RunRecord) -> None:
+        index, d = result.index, result.detections
+        if len(d.points):
+            self.detections.append(
+                time_s=d.time_s, frame=index, cluster=d.cluster,
+                x=d.position[:, 0], y=d.position[:, 1], z=d.position[:, 2],
+                size_x=d.size[:, 0], size_y=d.size[:, 1], size_z=d.size[:, 2],
+                points=d.points, label=d.label, score=d.score,
+            )
+        # the tracker's arrays as they are: no per-track objects on the way to the CSV
+        shown = _reported_tracks(result.track_arrays)
+        if shown and len(shown["track_id"]):
+            pos, vel, ids = shown["position"], shown["velocity"], shown["track_id"]
+            labels = shown["label"].astype(object)
+            self.tracks.append(
+                time_s=result.time_s, frame=index, track_id=ids,
+                x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2],
+                label=labels, score=shown["score"], points=shown["points"],
+            )
+            record.hyp_rows.append(np.column_stack([np.full(len(ids), index), ids, pos]))
+            record.hyp_labels.append(labels)
+        for ev in result.faults:
+            self.faults.append(time_s=ev.time_s, track_id=ev.track_id, kind=ev.kind, x=ev.x, y=ev.y, z=ev.z,
+                               detail=ev.detail)
+            record.fault_events.append(ev)
+        if self.flush:
+            for table in (self.detections, self.tracks, self.faults):
+                table.flush()
+
+    def close(self) -> None:
+        for table in (self.detections, self.tracks, self.faults):
+            table.close()
+
+
+def run_pipeline(
+    source: Source,
+    out_dir: str | Path,
+    *,
+    config: Config | None = None,
+    device=None,
+    show_progress: bool = True,
+    report: bool = True,
+    max_frames: int | None = None,
+    rerun_path: str | Path | None = None,
+    in_place: bool | None = None,
+) -> dict:
+    """Runs every frame of ``source`` and writes the outputs; returns the summary dict.
+
+    Args:
+        source: the frames (and, for simulated input, the truth).
+        out_dir: the output folder (`liswarm.output_folder.check_output_folder` rules).
+        config: the effective configuration (default: `Config()`).
+        device: Warp device for the kernels and the classifier.
+        show_progress: a progress bar and a line per phase on stderr.
+        report: also write report.png and report.html.
+        max_frames: stop after this many frames.
+        rerun_path: also write a rerun .rrd recording there.
+        in_place: write into ``out_dir`` as the run goes (summary.json ``"complete": false`` until it
+            ends) instead of staging it and moving it into place at the end; None = ``source.live``.
+
+    Raises:
+        InputError: an unusable output folder, a bad input, or no frame at all.
+        Interrupted: Ctrl-C during the frame loop (after the folder was written).
+    """
+    config = config or Config()
+    check_output_folder(out_dir, option="output folder")
+    folder = OutputFolder(out_dir, in_place=source.live if in_place is None else in_place)
+    try:
+        summary = _run(source, folder, config, device=device, show_progress=show_progress, report=report,
+                       max_frames=max_frames, rerun_path=rerun_path)
+    except BaseException:
+        folder.discard()
+        raise
+    folder.commit()
+    if summary["interrupted"]:
+        raise Interrupted(summary["frames"])
+    return summary
+
+
+def _run(source: Source, folder: OutputFolder, config: Config, *, device, show_progress: bool, report: bool,
+         max_frames: int | None, rerun_path) -> dict:
+    out = folder.path
+    write_config(config, out)
+    if folder.in_place:
+        write_summary(out / "summary.json", {"input": source.description, "complete": False, "interrupted": False})
+    with phase("loading the pipeline", enabled=show_progress):
+        pipeline = SwarmPipeline(config, device=device, plan=source.plan)
+    viewer = open_viewer(rerun_path)
+    wall0 = time.perf_counter()
+    writers = _RowWriters(out, flush=folder.in_place)
+    try:
+        record = _frame_loop(pipeline, source, writers, viewer, max_frames=max_frames, show_progress=show_progress)
+    finally:
+        writers.close()
+        viewer.close()
+    if record.frames == 0 and not record.interrupted:
+        raise InputError(f"{source.description}: no frames to process")
+    message = record.dropped.message()
+    if message:
+        import sys
+
+        print(f"liswarm: {message}", file=sys.stderr)
+    # the offline table: coasting rows, tentative frames of tracks later confirmed, gaps between
+    # detections on straight lines; then Gaussian-smoothed into trajectories.csv (paper §3.3)
+    with phase("trajectories", enabled=show_progress):
+        trajectories = _write_trajectories(out / "trajectories.csv", _offline_tracks(pipeline.tracker), config)
+    summary = _summary(source, record, pipeline, config, wall0)
+    if not record.interrupted:  # metrics of part of a show against the whole show's truth mislead
+        _score(summary, source, record, trajectories, show_progress=show_progress)
+    write_summary(out / "summary.json", summary)
+    if report and not record.interrupted:
+        from liswarm.report.figures import write_report
+
+        hyps, labels = record.hyps()
+        with phase("report", enabled=show_progress):
+            write_report(out, summary=summary, hyps=hyps, labels=labels, faults=record.fault_events,
+                         truth_faults=source.faults)
+    return summary
+
+
+def _frame_loop(pipeline, source: Source, writers: _RowWriters, viewer, *, max_frames, show_progress) -> _RunRecord:
+    """Every frame through the pipeline into the row writers; Ctrl-C ends it with what was seen."""
+    record = _RunRecord()
+    total = source.frame_count if max_frames is None else min(source.frame_count or max_frames, max_frames)
+    frames_in = source.frames if max_frames is None else itertools.islice(source.frames, max_frames)
+    results = pipeline.run(frames_in)
+    t_last = time.perf_counter()
+    bar = progress(results, total=total, description="tracking", enabled=show_progress)
+    try:
+        for result in bar:
+            now = time.perf_counter()
+            # streamed: the time between results is the sustained per-frame cost
+            record.timings["total"].append((now - t_last) * 1e3)
+            t_last = now
+            for name, ms in result.timings_ms.items():
+                record.timings.setdefault(name, []).append(ms)
+            viewer.log_frame(result.frame, result)
+            writers.write(result, record)
+            record.dropped.add(result.frame)
+            record.frames += 1
+            record.points += result.points_in
+    except KeyboardInterrupt:
+        record.interrupted = True
+    finally:
+        bar.close()
+        close = getattr(results, "close", None)
+        if close is not None:  # the streamed runtime's threads stop here
+            close()
+    return record
+
+
+def _summary(source: Source, record: _RunRecord, pipeline, config: Config, wall0: float) -> dict:
+    """summary.json without the truth metrics (`_score`)."""
+    hyps, labels = record.hyps()
+    events = record.fault_events
+    return {
+        "input": source.description,
+        "complete": not record.interrupted,
+        "interrupted": record.interrupted,
+        "frames": record.frames,
+        "points": int(record.points),
+        **_label_counts(hyps, labels),
+        "tracks": int(len(np.unique(hyps[:, 1]))) if len(hyps) else 0,
+        "faults": len(events),
+        "fault_kinds": {k: sum(e.kind == k for e in events) for k in sorted({e.kind for e in events})},
+        "dropped_rows": record.dropped.summary(),
+        "timings": stage_stats(record.timings),
+        "wall_s": time.perf_counter() - wall0,
+        "device": pipeline.device,
+        "versions": versions(),
+        "config": config.to_dict(),
+    }
+
+
+def _score(summary: dict, source: Source, record: _RunRecord, trajectories: dict, *, show_progress: bool) -> None:
+    """Adds MOT metrics and fault matching against the source's truth (when it has one)."""
+    if source.truth is not None:
+        hyps, labels = record.hyps()
+        with phase("tracking metrics (MOT, HOTA)", enabled=show_progress):
+            # exported trajectories (the offline product) and the live filter state (tracks.csv)
+            summary["metrics"] = track_metrics(source.truth, _trajectory_rows(trajectories))
+            summary["metrics_live"] = track_metrics(source.truth, _live_rows(hyps, labels))
+        if summary["metrics"] is None:
+            summary["metrics_note"] = "no drone in view: tracking metrics are undefined (null)"
+    if source.faults is not None:
+        from liswarm.eval.faults import match_faults
+
+        with phase("fault matching", enabled=show_progress):
+            summary["fault_match"] = match_faults(source.faults, record.fault_events)
+
+
+def _label_counts(hyps: np.ndarray, labels: np.ndarray) -> dict:
+    """Drone and bird tracks, each track counted once by its majority label over its frames (as
+    the offline table decides; a track whose vote changes is not counted as both)."""
+    if not len(hyps):
+        return {"drones": 0, "birds": 0}
+    bird, _ = _bird_majority(hyps[:, 1], labels)
+    return {"drones": int(np.sum(~bird)), "birds": int(np.sum(bird))}
+
+
+def _bird_majority(track_ids: np.ndarray, labels: np.ndarray):
+    """(whether "bird" holds more than half of each track's rows [T], track of each row [N])."""
+    _, inv = np.unique(track_ids, return_inverse=True)
+    bird_share = np.bincount(inv, weights=(np.asarray(labels).astype(str) == "bird").astype(float)) / np.bincount(inv)
+    return bird_share > 0.5, inv
+
+
+def _offline_tracks(tracker) -> dict:
+    """The tracker's whole-run table (``fill_gaps``), bird tracks (by majority label) left out."""
+    table = tracker.table(fill_gaps=True)
+    ids = np.asarray(table["track_id"]).astype(np.int64)
+    if len(ids):
+        bird, inv = _bird_majority(ids, table["label"])
+        keep = ~bird[inv]
+    else:
+        keep = np.zeros(0, bool)
+    return {k: np.asarray(v)[keep] for k, v in table.items()}
+
+
+def _write_trajectories(path: Path, table: dict, config: Config) -> dict:
+    """Writes the smoothed trajectories; returns them (frame, track_id, x, y, z, time_s)."""
+    from liswarm.tracking.trajectory import export_trajectories
+
+    rows = {k: np.asarray(table[k]) for k in TRAJECTORY_COLUMNS}
+    rows["frame"] = rows["frame"].astype(np.int64)
+    rows["track_id"] = rows["track_id"].astype(np.int64)
+    smooth = export_trajectories(rows, sigma_frames=config.track.smoothing_sigma_frames) if len(rows["frame"]) else rows
+    with CsvTable(path, TRAJECTORY_COLUMNS) as table_csv:
+        if len(smooth["frame"]):
+            table_csv.append(**{c: smooth[c] for c in TRAJECTORY_COLUMNS})
+    return smooth
+
+
+def _live_rows(hyps: np.ndarray, labels: np.ndarray) -> dict:
+    drone = np.asarray(labels).astype(str) != "bird"
+    return {"frame": hyps[drone, 0].astype(int), "id": hyps[drone, 1].astype(int),
+            "x": hyps[drone, 2], "y": hyps[drone, 3], "z": hyps[drone, 4]}
+
+
+def _trajectory_rows(traj: dict) -> dict:
+    return {"frame": np.asarray(traj["frame"]).astype(int), "id": np.asarray(traj["track_id"]).astype(int),
+            "x": np.asarray(traj["x"], float), "y": np.asarray(traj["y"], float), "z": np.asarray(traj["z"], float)}
