@@ -1,6 +1,7 @@
 """Exact DBSCAN on the device: labels identical to scikit-learn's, numbering included.
 
-Recipe (kernels/dbscan.py): cells of side eps (+ a rounding margin), so every neighbour of a point
+Recipe (kernels/dbscan.py: the shared phases; kernels/dbscan_search.py: the searches): cells
+of side eps (+ a rounding margin), so every neighbour of a point
 lies in its 27 surrounding cells and every candidate is distance-tested; core = at least
 ``min_points`` neighbours within eps counting itself (the count stops at ``min_points``);
 union-find over core pairs with `wp.atomic_cas` hooking the root of larger input index under the
@@ -28,25 +29,37 @@ Two neighbour searches give the same labels:
 
 Host reads: `DBSCAN.run` reads back the cluster count (one int) at the end, and, unless
 ``coordinate_bound`` is given, the largest |coordinate| (one float) that sizes the rounding margin
-and the key bits. `DBSCAN.launch` / `DBSCAN.enqueue` do no host read and can be captured in a CUDA
-graph; `enqueue` takes the point count as a device array and spans the capacity, so one graph
-serves every frame size (labels in ``labels[:count]``, the cluster count in ``cluster_count``).
+and the key bits. `DBSCAN.enqueue` does no host read and can be captured in a CUDA graph: it
+takes the point count as a device array and by default spans the capacity, so one graph serves
+every frame size (labels in ``labels[:count]``, the cluster count in ``cluster_count``).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from liswarm.capacity import grown_capacity
+from liswarm.config import ClusterConfig
 from liswarm.device import init_warp, resolve_device
 from liswarm.errors import InputError
 from liswarm.stages._arrays import head
 
-__all__ = ["DBSCAN", "dbscan", "validate_dbscan_params"]
+__all__ = ["DBSCAN", "ClusterLabels", "dbscan", "validate_dbscan_params"]
 
 # relative band around eps^2 inside which a pair is re-tested in float64
 _BAND = 1e-5
+
+
+@dataclass(frozen=True)
+class ClusterLabels:
+    """What `DBSCAN.enqueue` leaves on the device: ``labels`` (``wp.array(int32)``, one per point,
+    -1 = noise) and ``cluster_count`` (``wp.array(int32)`` [1])."""
+
+    labels: object
+    cluster_count: object
 
 
 def validate_dbscan_params(eps, min_points) -> tuple[float, int]:
@@ -76,7 +89,7 @@ class DBSCAN:
     Args:
         eps: neighbourhood radius [m] (> 0).
         min_points: neighbours within eps, the point itself included, that make a core point.
-        capacity: points the buffers hold before they grow (x1.5 or to the frame size).
+        capacity: points the buffers hold before they grow (`liswarm.capacity.grown_capacity`).
         device: Warp device ("cpu", "cuda:0"); None = Warp's default.
     """
 
@@ -88,12 +101,21 @@ class DBSCAN:
         self.neighbor_search = neighbor_search
         self.wp = init_warp()
         from liswarm.kernels import dbscan as kernels
+        from liswarm.kernels import dbscan_search
 
-        self.kernels = kernels
+        self.kernels, self.search_kernels = kernels, dbscan_search
         self.device = resolve_device(device)
         self.capacity = 0
         self.grid = None
         self._allocate(max(int(capacity), 1))
+
+    @classmethod
+    def from_config(cls, config: ClusterConfig, *, capacity: int = 1 << 16, device=None) -> DBSCAN:
+        """The stage of a `ClusterConfig` section (its eps_m and min_points)."""
+        try:
+            return cls(config.eps_m, config.min_points, capacity=capacity, device=device)
+        except InputError as exc:
+            raise InputError(f"cluster: {exc} (cluster.eps_m / cluster.min_points)") from None
 
     def _allocate(self, capacity: int):
         wp, dev = self.wp, self.device
@@ -139,7 +161,7 @@ class DBSCAN:
         """Grows the buffers to hold ``count`` points (geometric growth, never shrinks); True if
         they were reallocated."""
         if count > self.capacity:
-            self._allocate(max(int(count), int(self.capacity * 1.5) + 1))
+            self._allocate(grown_capacity(count, self.capacity))
             return True
         return False
 
@@ -172,105 +194,108 @@ class DBSCAN:
             self.bound.zero_()
             wp.launch(k.max_abs_coordinate, dim=n, inputs=[points[:n]], outputs=[self.bound], device=dev)
             coordinate_bound = float(self.bound.numpy()[0])
-        self.launch(points, n, coordinate_bound=coordinate_bound)
+        self.point_count.fill_(n)
+        self.enqueue(points, self.point_count, coordinate_bound=coordinate_bound, dim=n)
         # the one unavoidable host read: later stages size their per-cluster tables by it
         return self.labels[:n], int(self.cluster_count.numpy()[0])
 
-    def launch(self, points, count, *, coordinate_bound: float):
-        """Enqueues the whole clustering with no host read; safe to capture in a CUDA graph.
-
-        Labels land in ``self.labels[:count]`` and the cluster count in ``self.cluster_count``.
+    def enqueue(self, points, count, *, coordinate_bound: float, dim: int | None = None) -> ClusterLabels:
+        """Enqueues the whole clustering with no host read and no allocation (call `reserve` first).
 
         Args:
-            points: ``wp.array(dtype=wp.vec3)`` [m].
-            count: an int (launches sized to it; a graph then fixes it), or a device
-                ``wp.array(dtype=wp.int32)`` [1] read by the kernels (launches span the capacity,
-                so one captured graph serves every count up to it).
+            points: ``wp.array(dtype=wp.vec3)`` [m], at least ``dim`` rows.
+            count: ``wp.array(dtype=wp.int32)`` [1], the points to cluster, on the device.
             coordinate_bound: an upper bound on |coordinate| [m] (fixes the margin and key bits).
+            dim: threads, count <= dim <= capacity; None = the capacity, so one captured graph
+                serves every count up to it (this needs `supports_device_count`). The hash-grid
+                search builds its grid on the first ``dim`` rows, so there ``dim`` must be the
+                count itself (or 1 with a count of 0).
+
+        Returns:
+            `ClusterLabels`: ``labels`` (capacity-long, valid in ``[:count]``; -1 = noise) and
+            ``cluster_count`` (``wp.array(int32)`` [1]), this stage's buffers.
         """
         wp, k, dev = self.wp, self.kernels, self.device
-        if isinstance(count, wp.array):
-            n, count_dev = self.capacity, count
-        else:
-            n, count_dev = int(count), self.point_count
-            if not 0 < n <= self.capacity:
-                raise InputError(f"dbscan: launch count {n} outside [1, {self.capacity}] (call reserve first)")
-            count_dev.fill_(n)
-        eps = self.eps
-        radius = _cell_width(eps, coordinate_bound)
-        lo, hi, e64 = eps * eps * (1.0 - _BAND), eps * eps * (1.0 + _BAND), wp.float64(eps * eps)
-        bits = _key_bits(eps, coordinate_bound)
+        n = self.capacity if dim is None else int(dim)
+        if not 0 < n <= self.capacity:
+            raise InputError(f"dbscan: launch over {n} points outside [1, {self.capacity}] (call reserve first)")
+        bits = _key_bits(self.eps, coordinate_bound)
         cells = self.neighbor_search == "cells" and bits <= 21
-        if not cells and count_dev is count:
-            raise InputError(f"dbscan: a device count needs the 'cells' search and a coordinate bound within "
-                             f"2^20 cells of eps (bound {coordinate_bound} m, eps {eps} m)")
-        core_s, root_s, order = self.sorted_core, self.sorted_root, self.order
-        spts = self.sorted_points
+        if not cells and dim is None:
+            raise InputError(f"dbscan: a capacity-wide launch needs the 'cells' search and a coordinate bound within "
+                             f"2^20 cells of eps (bound {coordinate_bound} m, eps {self.eps} m)")
+        eps2 = self.eps * self.eps
+        # eps^2 bounds of the float32 test and the float64 threshold (kernels/dbscan.py _within_eps)
+        eps_bounds = [eps2 * (1.0 - _BAND), eps2 * (1.0 + _BAND), wp.float64(eps2)]
+        radius = _cell_width(self.eps, coordinate_bound)
         if cells:
-            # sort by exact cell key (then octant sub-cell); each cell's 9 neighbour runs found by
-            # binary search, a thread per occupied cell
-            shift = 3 if _subcells_exact(eps, radius, coordinate_bound, bits) else 0
-            wp.launch(k.compute_cell_keys, dim=n, inputs=[points, count_dev, radius, bits, shift],
-                      outputs=[self.keys, self.key_index], device=dev)
-            wp.utils.radix_sort_pairs(self.keys, self.key_index, n, 0, 3 * bits + shift)
-            wp.launch(k.gather_points_by_key, dim=n, inputs=[self.keys, self.key_index, points, count_dev, shift],
-                      outputs=[spts, order, self.cell_start, self.sub_start], device=dev)
-            wp.utils.array_scan(self.cell_start[:n], self.cell_id[:n], inclusive=True)
-            wp.utils.array_scan(self.sub_start[:n], self.sub_id[:n], inclusive=True)
-            wp.launch(k.list_cells, dim=n,
-                      inputs=[self.keys, self.cell_start, self.cell_id, self.sub_start, self.sub_id, count_dev, shift],
-                      outputs=[self.cell_key, self.cell_begin, self.cell_end, self.sub_begin, self.sub_end],
-                      device=dev)
-            wp.launch(k.find_neighbor_runs, dim=n,
-                      inputs=[self.cell_key, self.cell_begin, self.cell_end, self.cell_start, self.cell_id,
-                              count_dev, bits],
-                      outputs=[self.runs], device=dev)
-            near = [spts, self.cell_id, self.runs, count_dev, lo, hi, e64]
-            wp.launch(k.mark_core_points_cells, dim=n,
-                      inputs=[*near, self.min_points, self.sub_id, self.sub_begin, self.sub_end, 1 if shift else 0],
-                      outputs=[core_s, self.parent, self.block_end], device=dev)
-            if shift:
-                # a thread per sub-cell; sub-cell pairs whose boxes lie more than eps apart skip
-                # their distance tests (box gaps widened by the float32 binning slack)
-                wp.launch(k.union_core_subcells, dim=n,
-                          inputs=[spts, self.keys, self.cell_id, self.runs, count_dev, lo, hi, e64, self.sub_id,
-                                  self.sub_begin, self.sub_end, self.block_end, order, bits,
-                                  0.5 * radius * (1.0 - 1e-6), 2e-6 * float(coordinate_bound)],
-                          outputs=[self.parent], device=dev)
-            else:
-                wp.launch(k.union_core_points_cells, dim=n, inputs=[*near, order], outputs=[self.parent],
-                          device=dev)
+            search = self._enqueue_cells(points, count, n, radius, bits, eps_bounds, coordinate_bound)
+            assign = self.search_kernels.assign_border_points_cells
         else:
-            # build, gather into cell order, rebuild on the sorted points: neighbour loops then
-            # read contiguous memory (one grid object, so a captured graph sees one descriptor)
-            grid = self._hash_grid()
-            pts, spts = points[:n], spts[:n]
-            grid.build(pts, radius)
-            wp.launch(k.gather_points_by_cell, dim=n, inputs=[grid.id, pts], outputs=[spts, order], device=dev)
-            grid.build(spts, radius)
-            near = [grid.id, spts, radius, lo, hi, e64]
-            wp.launch(k.mark_core_points, dim=n, inputs=[*near, self.min_points],
-                      outputs=[core_s, self.parent], device=dev)
-            wp.launch(k.union_core_points, dim=n, inputs=[*near, core_s, order], outputs=[self.parent],
-                      device=dev)
-        wp.launch(k.flatten_roots, dim=n, inputs=[core_s, order, count_dev], outputs=[self.parent, root_s],
-                  device=dev)
-        self.flag.zero_()  # the scatter writes only the (few) cluster roots' flags
-        if cells:
-            wp.launch(k.assign_border_points_cells, dim=n, inputs=[*near, core_s, order],
-                      outputs=[root_s, self.core, self.flag], device=dev)
-        else:
-            wp.launch(k.assign_border_points, dim=n, inputs=[*near, core_s], outputs=[root_s], device=dev)
-            wp.launch(k.scatter_to_input_order, dim=n, inputs=[core_s, root_s, order, count_dev],
-                      outputs=[self.core, self.flag], device=dev)
+            search = self._enqueue_hash_grid(points, count, n, radius, eps_bounds)
+            assign = self.search_kernels.assign_border_points_grid
+        order = self.order
+        wp.launch(k.flatten_roots, dim=n, inputs=[self.sorted_core, order, count],
+                  outputs=[self.parent, self.sorted_root], device=dev)
+        self.flag.zero_()  # the border pass writes only the (few) cluster roots' flags
+        wp.launch(assign, dim=n, inputs=[*search, self.sorted_core, order],
+                  outputs=[self.sorted_root, self.core, self.flag], device=dev)
         wp.utils.array_scan(self.flag[:n], self.rank[:n], inclusive=False)
-        wp.launch(k.write_cluster_labels, dim=n, inputs=[root_s, order, self.rank, self.flag, count_dev],
+        wp.launch(k.write_cluster_labels, dim=n, inputs=[self.sorted_root, order, self.rank, self.flag, count],
                   outputs=[self.labels, self.cluster_count], device=dev)
+        return ClusterLabels(self.labels, self.cluster_count)
 
-    def enqueue(self, points, count, *, coordinate_bound: float):
-        """`launch` with a device count (``wp.array(dtype=wp.int32)`` [1], at most the capacity):
-        no host read, one CUDA graph for every frame size up to the capacity."""
-        self.launch(points, count, coordinate_bound=coordinate_bound)
+    def _enqueue_cells(self, points, count, n: int, radius: float, bits: int, eps_bounds: list,
+                       coordinate_bound: float) -> list:
+        """Sorted-cell search: sort by exact cell key (then octant sub-cell), each cell's 9 neighbour
+        runs found by binary search, then the core and union phases. Returns the search's kernel
+        arguments (the sorted points, their cells' runs, the count, the eps bounds)."""
+        wp, k, dev = self.wp, self.search_kernels, self.device
+        spts, order = self.sorted_points, self.order
+        shift = 3 if _subcells_exact(self.eps, radius, coordinate_bound, bits) else 0
+        wp.launch(k.compute_cell_keys, dim=n, inputs=[points, count, radius, bits, shift],
+                  outputs=[self.keys, self.key_index], device=dev)
+        wp.utils.radix_sort_pairs(self.keys, self.key_index, n, 0, 3 * bits + shift)
+        wp.launch(k.gather_points_by_key, dim=n, inputs=[self.keys, self.key_index, points, count, shift],
+                  outputs=[spts, order, self.cell_start, self.sub_start], device=dev)
+        wp.utils.array_scan(self.cell_start[:n], self.cell_id[:n], inclusive=True)
+        wp.utils.array_scan(self.sub_start[:n], self.sub_id[:n], inclusive=True)
+        wp.launch(k.list_cells, dim=n,
+                  inputs=[self.keys, self.cell_start, self.cell_id, self.sub_start, self.sub_id, count, shift],
+                  outputs=[self.cell_key, self.cell_begin, self.cell_end, self.sub_begin, self.sub_end], device=dev)
+        wp.launch(k.find_neighbor_runs, dim=n,
+                  inputs=[self.cell_key, self.cell_begin, self.cell_end, self.cell_start, self.cell_id, count, bits],
+                  outputs=[self.runs], device=dev)
+        search = [spts, self.cell_id, self.runs, count, *eps_bounds]
+        wp.launch(k.mark_core_points_cells, dim=n,
+                  inputs=[*search, self.min_points, self.sub_id, self.sub_begin, self.sub_end, 1 if shift else 0],
+                  outputs=[self.sorted_core, self.parent, self.block_end], device=dev)
+        if shift:
+            # a thread per sub-cell; sub-cell pairs whose boxes lie more than eps apart skip
+            # their distance tests (box gaps widened by the float32 binning slack)
+            wp.launch(k.union_core_subcells, dim=n,
+                      inputs=[*search, self.keys, self.sub_id, self.sub_begin, self.sub_end, self.block_end, order,
+                              bits, 0.5 * radius * (1.0 - 1e-6), 2e-6 * float(coordinate_bound)],
+                      outputs=[self.parent], device=dev)
+        else:
+            wp.launch(k.union_core_points_cells, dim=n, inputs=[*search, order], outputs=[self.parent], device=dev)
+        return search
+
+    def _enqueue_hash_grid(self, points, count, n: int, radius: float, eps_bounds: list) -> list:
+        """Hash-grid search: build, gather into cell order, rebuild on the sorted points (neighbour
+        loops then read contiguous memory; one grid object, so a captured graph sees one
+        descriptor), then the core and union phases. Returns the search's kernel arguments."""
+        wp, k, dev = self.wp, self.search_kernels, self.device
+        grid, spts, order = self._hash_grid(), self.sorted_points, self.order
+        grid.build(points[:n], radius)
+        wp.launch(k.gather_points_by_cell, dim=n, inputs=[grid.id, points[:n]], outputs=[spts[:n], order], device=dev)
+        grid.build(spts[:n], radius)
+        search = [grid.id, spts, radius, count, *eps_bounds]
+        wp.launch(k.mark_core_points_grid, dim=n, inputs=[*search, self.min_points],
+                  outputs=[self.sorted_core, self.parent], device=dev)
+        wp.launch(k.union_core_points_grid, dim=n, inputs=[*search, self.sorted_core, order], outputs=[self.parent],
+                  device=dev)
+        return search
 
     @property
     def core_flags(self):
