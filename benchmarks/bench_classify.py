@@ -53,14 +53,16 @@ def run(device: str, counts: list[int], reps: int, feature_limit: int, weights=N
     from liswarm.recognition.classifier import Classifier
     from liswarm.recognition.features import sample_features
     from liswarm.stages.accumulate import Accumulator
+    from liswarm.stages.detect import DetectionResult
 
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     clf = Classifier.load(weights, device=device)
     rng = np.random.default_rng(0)
     rows = []
     for count in counts:
-        frames = _frames(count, 12, rng)
-        acc = Accumulator(AccumulateConfig(), device=device)
+        frames = [DetectionResult.from_arrays(pts, labels, reflectivity=refl, device=device)
+                  for pts, refl, labels in _frames(count, 12, rng)]
+        acc = Accumulator.from_config(AccumulateConfig(), device=device)
         for f, fr in enumerate(frames[:10]):  # fill the history (and compile the gather)
             acc.update(fr, 0.1 * f)
         t_acc = []

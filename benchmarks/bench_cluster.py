@@ -117,8 +117,8 @@ def time_detector(frame, eps, min_points, device, repeats):
     n = frame.point_count
     # default capacities: the warm-up frame grows each stage to what it needs (the later stages
     # to the kept / voxel / cluster counts, smaller than the input's)
-    plain = Detector(cfg, device=device)
-    capt = Detector(cfg, device=device)
+    plain = Detector.from_config(cfg, device=device)
+    capt = Detector.from_config(cfg, device=device)
 
     def timed(fn):
         fn()  # warm-up: compile, grow
@@ -167,7 +167,7 @@ def time_detector(frame, eps, min_points, device, repeats):
     )
     return {
         "clusters": ref.clusters.cluster_count,
-        "clustered_points": ref.report["downsampled_points"],
+        "clustered_points": ref.report.downsampled_points,
         "plain_ms": plain_ms,
         "enqueue_ms": direct_ms,
         "graph_ms": graph_ms,

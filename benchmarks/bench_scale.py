@@ -197,7 +197,7 @@ class DetectionOnly:
         from liswarm.stages.detect import Detector
 
         self.config, self.device = config, device
-        self.detector = Detector(config, device=device)
+        self.detector = Detector.from_config(config, device=device)
 
     def step(self, frame):
         return self.detector.detect(frame).clusters.cluster_count

@@ -18,6 +18,14 @@ wp.set_module_options({"enable_backward": False})
 
 NO_STEP = 1 << 28  # chain age past a chain's end: never below any frame limit
 
+# columns of a per-cluster sample row, float64 [K, SAMPLE_ROW_WIDTH] (host decoder: liswarm/stages/accumulate.py)
+SAMPLE_TOTAL = 0  # points accumulated over the cluster's frames
+SAMPLE_FRAMES = 1  # frames they came from
+SAMPLE_CENTRE = 2  # 2..4 mean of the accumulated (motion-compensated) points [m]
+SAMPLE_RANGE = 5  # its distance to the sensor [m]
+SAMPLE_VELOCITY = 6  # 6..8 least-squares velocity [m/s]
+SAMPLE_ROW_WIDTH = 9
+
 vec8d = wp.types.vector(length=8, dtype=wp.float64)
 
 
@@ -416,7 +424,7 @@ def sum_cluster_samples(
     sample_total_out: wp.array(dtype=wp.int32),  # [K] points over its segments
     sample_centre_out: wp.array(dtype=wp.vec3),  # [K] mean of the moved points [m]
     sample_velocity_out: wp.array(dtype=wp.vec3),  # [K] [m/s] (0 without motion compensation)
-    rows_out: wp.array2d(dtype=wp.float64),  # [K, 9] total, frames, centre xyz, range, velocity xyz
+    rows_out: wp.array2d(dtype=wp.float64),  # [K, SAMPLE_ROW_WIDTH] (SAMPLE_* columns)
 ):
     """Segments of each cluster over its chain's first frames (count by range band) and the
     mean of its motion-compensated points, summed frame by frame."""
@@ -475,12 +483,9 @@ def sum_cluster_samples(
         sample_velocity_out[c] = wp.vec3(wp.float32(v[0]), wp.float32(v[1]), wp.float32(v[2]))
     else:
         sample_velocity_out[c] = wp.vec3(0.0, 0.0, 0.0)
-    rows_out[c, 0] = wp.float64(total)
-    rows_out[c, 1] = wp.float64(used)
-    rows_out[c, 2] = centre[0]
-    rows_out[c, 3] = centre[1]
-    rows_out[c, 4] = centre[2]
-    rows_out[c, 5] = wp.sqrt(centre[0] * centre[0] + centre[1] * centre[1] + centre[2] * centre[2])
-    rows_out[c, 6] = v[0]
-    rows_out[c, 7] = v[1]
-    rows_out[c, 8] = v[2]
+    rows_out[c, SAMPLE_TOTAL] = wp.float64(total)
+    rows_out[c, SAMPLE_FRAMES] = wp.float64(used)
+    for k in range(3):
+        rows_out[c, SAMPLE_CENTRE + k] = centre[k]
+        rows_out[c, SAMPLE_VELOCITY + k] = v[k]
+    rows_out[c, SAMPLE_RANGE] = wp.sqrt(centre[0] * centre[0] + centre[1] * centre[1] + centre[2] * centre[2])

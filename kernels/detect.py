@@ -6,16 +6,18 @@ them with one copy after the frame's device work (a captured graph) has run.
 
 import warp as wp
 
+from liswarm.kernels.preprocess import GROUND_WIDTH, REMOVED_WIDTH
+
 wp.set_module_options({"enable_backward": False})
 
-# slots of the frame summary (float64 [SUMMARY_WIDTH])
+# slots of the frame summary, float64 [SUMMARY_WIDTH] (host decoder: liswarm/stages/detect.py)
 SUMMARY_INPUT = 0  # points in the frame
 SUMMARY_KEPT = 1  # points after preprocessing
 SUMMARY_CLUSTERED = 2  # points clustered (voxels, or the kept points without downsampling)
 SUMMARY_CLUSTERS = 3  # DBSCAN clusters
-SUMMARY_REMOVED = 4  # 4..8 removed per reason (preprocess order)
-SUMMARY_GROUND = 9  # 9..16 the preprocessor's ground state (normal, d, valid, inliers, ...)
-SUMMARY_WIDTH = 17
+SUMMARY_REMOVED = 4  # REMOVED_WIDTH slots: removed per reason (kernels/preprocess.py REMOVED_*)
+SUMMARY_GROUND = SUMMARY_REMOVED + REMOVED_WIDTH  # GROUND_WIDTH slots: the ground state (GROUND_*)
+SUMMARY_WIDTH = SUMMARY_GROUND + GROUND_WIDTH
 
 
 @wp.kernel
@@ -24,8 +26,8 @@ def write_detection_summary(
     kept_count: wp.array(dtype=wp.int32),  # [1]
     clustered_count: wp.array(dtype=wp.int32),  # [1]
     cluster_count: wp.array(dtype=wp.int32),  # [1]
-    removed: wp.array(dtype=wp.int32),  # [5]
-    ground: wp.array(dtype=wp.float64),  # [8]
+    removed: wp.array(dtype=wp.int32),  # [REMOVED_WIDTH]
+    ground: wp.array(dtype=wp.float64),  # [GROUND_WIDTH]
     # outputs
     summary_out: wp.array(dtype=wp.float64),  # [SUMMARY_WIDTH]
 ):
@@ -33,9 +35,9 @@ def write_detection_summary(
     summary_out[SUMMARY_KEPT] = wp.float64(kept_count[0])
     summary_out[SUMMARY_CLUSTERED] = wp.float64(clustered_count[0])
     summary_out[SUMMARY_CLUSTERS] = wp.float64(cluster_count[0])
-    for k in range(5):
+    for k in range(REMOVED_WIDTH):
         summary_out[SUMMARY_REMOVED + k] = wp.float64(removed[k])
-    for k in range(8):
+    for k in range(GROUND_WIDTH):
         summary_out[SUMMARY_GROUND + k] = ground[k]
 
 

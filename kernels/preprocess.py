@@ -17,6 +17,7 @@ REMOVED_RANGE = wp.constant(1)
 REMOVED_OUTLIER = wp.constant(2)
 REMOVED_GROUND = wp.constant(3)
 REMOVED_LOW = wp.constant(4)
+REMOVED_WIDTH = 5  # slots (the host names them: liswarm/stages/preprocess.py REMOVED_REASONS)
 
 
 @wp.kernel
@@ -165,6 +166,7 @@ GROUND_NX = wp.constant(0)  # 0..2 unit normal, z >= 0
 GROUND_D = wp.constant(3)  # n.p + d = height above the ground [m]
 GROUND_VALID = wp.constant(4)  # 1 = a plane was found
 GROUND_INLIERS = wp.constant(5)  # inliers of the final refit
+GROUND_WIDTH = 8  # float64 slots (6, 7 unused)
 
 
 @wp.func

@@ -12,8 +12,18 @@ wp.set_module_options({"enable_backward": False})
 
 _BIG = 3.0e38
 
-# columns of a packed cluster row: count, centroid 3, bbox_min 3, bbox_max 3, reflectivity mean,
-# max, covariance 9 (row-major), range, first, last, mean time
+# columns of a packed cluster row, float64 [C, ROW_WIDTH] (host decoder: liswarm/stages/reduce.py)
+ROW_COUNT = 0  # points in the cluster
+ROW_CENTROID = 1  # 1..3 mean position [m]
+ROW_BBOX_MIN = 4  # 4..6 [m]
+ROW_BBOX_MAX = 7  # 7..9 [m]
+ROW_REFLECTIVITY_MEAN = 10
+ROW_REFLECTIVITY_MAX = 11
+ROW_COVARIANCE = 12  # 12..20 row-major [m^2]
+ROW_RANGE = 21  # centroid distance to the sensor [m]
+ROW_OFFSET_FIRST = 22  # point times [s]
+ROW_OFFSET_LAST = 23
+ROW_OFFSET_MEAN = 24
 ROW_WIDTH = 25
 
 
@@ -169,17 +179,17 @@ def finish_cluster_table(
     cv = wp.mat33(xx, xy, xz, xy, yy, yz, xz, yz, zz)
     covariance_out[c] = cv
     # the row as the host table reads it (float64 holds every float32 and int32 exactly)
-    rows_out[c, 0] = wp.float64(count[c])
+    rows_out[c, ROW_COUNT] = wp.float64(count[c])
     cen = centroid_out[c]
     for k in range(3):
-        rows_out[c, 1 + k] = wp.float64(cen[k])
-        rows_out[c, 4 + k] = wp.float64(bbox_min[c, k])
-        rows_out[c, 7 + k] = wp.float64(bbox_max[c, k])
+        rows_out[c, ROW_CENTROID + k] = wp.float64(cen[k])
+        rows_out[c, ROW_BBOX_MIN + k] = wp.float64(bbox_min[c, k])
+        rows_out[c, ROW_BBOX_MAX + k] = wp.float64(bbox_max[c, k])
         for j in range(3):
-            rows_out[c, 12 + 3 * k + j] = wp.float64(cv[k, j])
-    rows_out[c, 10] = wp.float64(refl_mean_out[c])
-    rows_out[c, 11] = wp.float64(refl_max_out[c])
-    rows_out[c, 21] = wp.float64(range_out[c])
-    rows_out[c, 22] = wp.float64(time_first[c])
-    rows_out[c, 23] = wp.float64(time_last[c])
-    rows_out[c, 24] = wp.float64(time_mean_out[c])
+            rows_out[c, ROW_COVARIANCE + 3 * k + j] = wp.float64(cv[k, j])
+    rows_out[c, ROW_REFLECTIVITY_MEAN] = wp.float64(refl_mean_out[c])
+    rows_out[c, ROW_REFLECTIVITY_MAX] = wp.float64(refl_max_out[c])
+    rows_out[c, ROW_RANGE] = wp.float64(range_out[c])
+    rows_out[c, ROW_OFFSET_FIRST] = wp.float64(time_first[c])
+    rows_out[c, ROW_OFFSET_LAST] = wp.float64(time_last[c])
+    rows_out[c, ROW_OFFSET_MEAN] = wp.float64(time_mean_out[c])

@@ -63,8 +63,8 @@ class SwarmPipeline:
 
         self.config = config or Config()
         self.device = resolve_device(device)
-        self.detector = Detector(self.config, device=self.device)
-        self.accumulator = Accumulator(self.config.accumulate, device=self.device)
+        self.detector = Detector.from_config(self.config, device=self.device)
+        self.accumulator = Accumulator.from_config(self.config.accumulate, device=self.device)
         self.classifier = Classifier.load(
             self.config.classify.weights or None,
             device=self.device,

@@ -62,8 +62,8 @@ def test_detector_angular_space_plain_and_enqueued_paths_agree(device, rng):
     near = np.concatenate([c + rng.uniform(-0.125, 0.125, (40, 3)) for c in ([50, 0, 10], [50, 0.55, 10])])
     far = np.array([[200, 0, 40], [200, 0.5, 40], [200, 0.25, 40.4]])
     frame = Frame.from_arrays(np.concatenate([near, far]), reflectivity=np.full(83, 50.0))
-    plain = Detector(config, device=device).detect(frame)
-    enqueued = Detector(config, device=device).detect_enqueued(frame)
+    plain = Detector.from_config(config, device=device).detect(frame)
+    enqueued = Detector.from_config(config, device=device).detect_enqueued(frame)
     assert plain.clusters.cluster_count == 3
     np.testing.assert_array_equal(plain.labels, enqueued.labels)
     np.testing.assert_allclose(plain.clusters.centroid, enqueued.clusters.centroid, atol=1e-5)

@@ -8,6 +8,8 @@ cluster tables and reports, and agree with scikit-learn and numpy references.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import warp as wp
@@ -60,9 +62,8 @@ def _assert_same(a, b, device):
             np.testing.assert_array_equal(x, y, err_msg=name)
         else:
             np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7, err_msg=name)
-    ra, rb = dict(a.report), dict(b.report)
-    pa, pb = ra.pop("ground_plane"), rb.pop("ground_plane")
-    assert ra == rb
+    pa, pb = a.report.ground_plane, b.report.ground_plane
+    assert dataclasses.replace(a.report, ground_plane=None) == dataclasses.replace(b.report, ground_plane=None)
     assert (pa is None) == (pb is None)
     if pa is not None:
         np.testing.assert_allclose(pa[0], pb[0], rtol=0, atol=1e-12 if exact else 1e-9)
@@ -97,13 +98,13 @@ def test_enqueue_equals_plain_across_sizes_and_growth(device, rng):
     from liswarm.stages.detect import Detector
 
     frames = [_scene(rng, d, g) for d, g in _SIZES]
-    plain, enq = Detector(_config(), capacity=2000, device=device), Detector(_config(), capacity=2000, device=device)
+    plain, enq = (Detector.from_config(_config(), capacity=2000, device=device) for _ in range(2))
     assert enq.capturable
     for frame in frames:
         a, b = plain.detect(frame), enq.detect_enqueued(frame)
         _assert_same(a, b, device)
         _check_against_references(b)
-        assert b.report["input_points"] == frame.point_count
+        assert b.report.input_points == frame.point_count
     assert enq.preprocess.capacity >= 12000 + 120 * 40
 
 
@@ -111,7 +112,7 @@ def test_captured_graph_replays_every_size_and_recaptures_on_growth(device, rng)
     from liswarm.stages.detect import Detector
 
     frames = [_scene(rng, d, g, birds=20) for d, g in _SIZES]
-    plain, det = Detector(_config(), capacity=2000, device=device), Detector(_config(), capacity=2000, device=device)
+    plain, det = (Detector.from_config(_config(), capacity=2000, device=device) for _ in range(2))
     graphs, captures = {}, 0
     for frame in frames:
         det.upload(frame)
@@ -133,8 +134,8 @@ def test_too_many_clusters_grow_the_reducer_and_change_the_key(device, rng):
     from liswarm.stages.detect import Detector
 
     frame = _scene(rng, 150, 500, per_drone=8)  # ~150 clusters, the reducer starts with 16 rows
-    det = Detector(_config(), capacity=256, device=device)
-    plain = Detector(_config(), capacity=256, device=device)
+    det = Detector.from_config(_config(), capacity=256, device=device)
+    plain = Detector.from_config(_config(), capacity=256, device=device)
     det.upload(frame)
     assert det.reduce.capacity < 150
     key = det.graph_key()
@@ -157,14 +158,14 @@ def test_other_preprocess_settings_and_no_downsampling(device, rng, pre):
     cfg = _config(**pre)
     cfg.downsample.enabled = False
     frames = [_scene(rng, d, g, birds=30) for d, g in [(30, 2000), (4, 100), (50, 3000)]]
-    plain, det = Detector(cfg, capacity=500, device=device), Detector(cfg, capacity=500, device=device)
+    plain, det = (Detector.from_config(cfg, capacity=500, device=device) for _ in range(2))
     graphs = {}
     for frame in frames:
         _replay_captured(det, frame, graphs, device)
         got = det.collect(frame)
         _assert_same(plain.detect(frame), got, device)
         _check_against_references(got)
-    assert sum(got.report["removed"].values()) > 0
+    assert sum(got.report.removed.values()) > 0
 
 
 def test_device_plane_refit_equals_numpy_eigh(device, rng):
@@ -243,7 +244,7 @@ def test_collect_checks_the_frame_and_enqueue_checks_the_config(device, rng):
     from liswarm.runtime import is_capturable
     from liswarm.stages.detect import Detector
 
-    det = Detector(_config(), capacity=500, device=device)
+    det = Detector.from_config(_config(), capacity=500, device=device)
     assert is_capturable(det)
     a, b = _scene(rng, 3, 100), _scene(rng, 4, 100)
     det.upload(a)
@@ -266,7 +267,7 @@ class _DetectOnly:
         from liswarm.stages.detect import Detector
 
         self.config, self.device = _config(), device
-        self.detector = Detector(self.config, capacity=capacity, device=device)
+        self.detector = Detector.from_config(self.config, capacity=capacity, device=device)
 
     def step(self, frame):
         res = self.detector.detect(frame)
@@ -290,7 +291,7 @@ def test_streamed_runtime_replays_the_detector_graph(device, rng):
         assert ta.cluster_count == tb.cluster_count
         np.testing.assert_array_equal(ta.count, tb.count)
         np.testing.assert_allclose(ta.centroid, tb.centroid, rtol=1e-6, atol=1e-6)
-        assert ra["clusters"] == rb["clusters"] and ra["removed"] == rb["removed"]
+        assert ra.cluster_count == rb.cluster_count and ra.removed == rb.removed
     assert runner.stats.graph_replays == len(frames)
     assert runner.stats.graph_captures < len(frames)
 
@@ -301,10 +302,10 @@ def test_simulated_show_frames_identical_through_both_paths(device):
     from liswarm.stages.detect import Detector
 
     frames = list(simulate(ScenarioConfig(drones=16, birds=2, seconds=0.5, seed=3), device=device).frames())
-    plain, det = Detector(Config(), capacity=1024, device=device), Detector(Config(), capacity=1024, device=device)
+    plain, det = (Detector.from_config(Config(), capacity=1024, device=device) for _ in range(2))
     graphs = {}
     for frame in frames:
         _replay_captured(det, frame, graphs, device)
         got, want = det.collect(frame), plain.detect(frame)
         _assert_same(want, got, device)
-        assert got.report["ground_plane"] is not None and got.clusters.cluster_count > 0
+        assert got.report.ground_plane is not None and got.clusters.cluster_count > 0

@@ -30,10 +30,10 @@ def test_detector_finds_each_drone(device, rng, with_reflectivity):
     frame, drones = _scene(rng, with_reflectivity)
     cfg = Config()
     cfg.cluster.eps_m, cfg.cluster.min_points = 0.3, 3
-    det = Detector(cfg, capacity=1000, device=device)
+    det = Detector.from_config(cfg, capacity=1000, device=device)
     res = det.detect(frame)
-    assert res.report["ground_plane"] is not None
-    assert res.report["removed"]["ground"] > 7500
+    assert res.report.ground_plane is not None
+    assert res.report.removed["ground"] > 7500
     assert res.clusters.cluster_count == drones
     # labels on the clustered points equal scikit-learn's
     ref = SkDBSCAN(eps=0.3, min_samples=3).fit(res.points).labels_
@@ -54,7 +54,7 @@ def test_detector_empty_frame(device):
     from liswarm.stages.detect import Detector
 
     frame = liswarm.Frame.from_arrays(np.zeros((0, 3), np.float32))
-    res = Detector(device=device).detect(frame)
+    res = Detector.from_config(Config(), device=device).detect(frame)
     assert res.clusters.cluster_count == 0 and res.points.shape == (0, 3)
 
 
@@ -62,8 +62,8 @@ def test_detector_bad_input(device):
     from liswarm.stages.detect import Detector
 
     with pytest.raises(InputError):
-        Detector(device=device).detect(np.zeros((3, 3), np.float32))
+        Detector.from_config(Config(), device=device).detect(np.zeros((3, 3), np.float32))
     cfg = Config()
     cfg.cluster.eps_m = -1.0
     with pytest.raises(InputError, match="cluster.eps_m"):
-        Detector(cfg, device=device)
+        Detector.from_config(cfg, device=device)

@@ -17,7 +17,7 @@ def _run(device, cfg, points, refl=None, offs=None):
     n = len(points)
     refl = np.full(n, 100, np.float32) if refl is None else refl
     offs = np.arange(n, dtype=np.float32) * 1e-6 if offs is None else offs
-    pre = Preprocessor(cfg, capacity=64, device=device)
+    pre = Preprocessor.from_config(cfg, capacity=64, device=device)
     res = pre.run(wp.array(points, dtype=wp.vec3, device=device), wp.array(refl, dtype=wp.float32, device=device),
                   wp.array(offs, dtype=wp.float32, device=device), n)
     return res, offs
@@ -132,4 +132,4 @@ def test_bad_config_raises(device, kwargs):
     from liswarm.stages.preprocess import Preprocessor
 
     with pytest.raises(InputError):
-        Preprocessor(PreprocessConfig(**kwargs), device=device)
+        Preprocessor(**kwargs, device=device)

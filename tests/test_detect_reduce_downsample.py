@@ -102,7 +102,7 @@ def test_voxels_equal_numpy(device, rng):
     refl = rng.uniform(0, 255, n).astype(np.float32)
     refl[rng.random(n) < 0.3] = np.nan
     offs = rng.uniform(0, 0.1, n).astype(np.float32)
-    ds = VoxelDownsampler(cfg, capacity=100, device=device)
+    ds = VoxelDownsampler.from_config(cfg, capacity=100, device=device)
     res = ds.run(*_wp(device, points, refl, offs), n)
     cen, rmean, first, cnt = _voxel_reference(points, refl, offs, cfg.range_steps_m, cfg.voxel_sizes_m)
     assert res.voxel_count == len(cnt) < n
@@ -118,7 +118,7 @@ def test_voxel_bands_never_merge(device):
 
     # two points 1 mm apart straddling the 100 m edge: different bands, different voxels
     points = np.array([[99.9995, 0, 0], [100.0005, 0, 0], [100.0006, 0, 0]], np.float32)
-    ds = VoxelDownsampler(DownsampleConfig(), device=device)
+    ds = VoxelDownsampler.from_config(DownsampleConfig(), device=device)
     res = ds.run(*_wp(device, points, np.zeros(3, np.float32), np.zeros(3, np.float32)), 3)
     assert res.voxel_count == 2
     np.testing.assert_array_equal(res.point_count.numpy(), [1, 2])
@@ -128,7 +128,7 @@ def test_voxel_far_points_pass_through(device):
     from liswarm.stages.downsample import VoxelDownsampler
 
     points = np.array([[1e6, 0, 0], [1e6, 0, 0], [1, 1, 1]], np.float32)
-    ds = VoxelDownsampler(DownsampleConfig(), device=device)
+    ds = VoxelDownsampler.from_config(DownsampleConfig(), device=device)
     res = ds.run(*_wp(device, points, np.zeros(3, np.float32), np.zeros(3, np.float32)), 3)
     assert res.voxel_count == 3 and int(res.passed_device.numpy()[0]) == 2
 
@@ -141,4 +141,4 @@ def test_bad_downsample_config_raises(device, edges, sizes):
     from liswarm.stages.downsample import VoxelDownsampler
 
     with pytest.raises(InputError):
-        VoxelDownsampler(DownsampleConfig(range_steps_m=edges, voxel_sizes_m=sizes), device=device)
+        VoxelDownsampler.from_config(DownsampleConfig(range_steps_m=edges, voxel_sizes_m=sizes), device=device)

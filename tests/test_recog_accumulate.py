@@ -10,6 +10,8 @@ from liswarm.errors import InputError
 from liswarm.recognition.samples import pad_point_sets
 from liswarm.stages.accumulate import Accumulator
 
+from detections import detection
+
 
 def _frame(rng, centres, counts, spread=0.1):
     pts = np.concatenate([c + rng.normal(0, spread, (k, 3)) for c, k in zip(centres, counts)]).astype(np.float32)
@@ -19,24 +21,24 @@ def _frame(rng, centres, counts, spread=0.1):
 
 
 def test_frames_follow_the_range_bands(device, rng):
-    acc = Accumulator(AccumulateConfig(), device=device)  # edges 50/100/150 → 1/3/5/10 frames
+    acc = Accumulator.from_config(AccumulateConfig(), device=device)  # edges 50/100/150 → 1/3/5/10 frames
     centres = np.array([[30.0, 0, 5], [70.0, 5, 5], [120.0, -5, 8], [200.0, 10, 10]])
     counts = [7, 5, 4, 2]
     for f in range(12):
-        out = acc.update(_frame(rng, centres, counts), 0.1 * f)
+        out = acc.update(detection(*_frame(rng, centres, counts), device=device), 0.1 * f)
     assert out.frames.tolist() == [1, 3, 5, 10]
     assert out.point_total.tolist() == [7, 15, 20, 20]
     np.testing.assert_allclose(out.centroid, centres, atol=0.15)
     assert acc.frames_for_range([10, 49.9, 50, 99, 100, 149, 150, 500]).tolist() == [1, 1, 3, 3, 5, 5, 10, 10]
-    forced = acc.update(_frame(rng, centres, counts), 1.2, frames=10)
+    forced = acc.update(detection(*_frame(rng, centres, counts), device=device), 1.2, frames=10)
     assert forced.frames.tolist() == [10, 10, 10, 10]
 
 
 def test_history_is_shorter_at_the_start(device, rng):
-    acc = Accumulator(AccumulateConfig(), device=device)
+    acc = Accumulator.from_config(AccumulateConfig(), device=device)
     c = np.array([[250.0, 0, 10]])
     for f in range(3):
-        out = acc.update(_frame(rng, c, [3]), 0.1 * f)
+        out = acc.update(detection(*_frame(rng, c, [3]), device=device), 0.1 * f)
     assert out.frames.tolist() == [3] and out.point_total.tolist() == [9]
 
 
@@ -44,11 +46,11 @@ def test_motion_compensation_removes_smear(device, rng):
     speed = 15.0  # m/s along y: 1.35 m over 10 frames
     spreads = {}
     for mc in (False, True):
-        acc = Accumulator(AccumulateConfig(motion_compensation=mc), device=device)
+        acc = Accumulator.from_config(AccumulateConfig(motion_compensation=mc), device=device)
         local = np.random.default_rng(5)
         for f in range(10):
             c = np.array([[180.0, speed * 0.1 * f, 20.0]])
-            out = acc.update(_frame(local, c, [6], spread=0.05), 0.1 * f)
+            out = acc.update(detection(*_frame(local, c, [6], spread=0.05), device=device), 0.1 * f)
         p = out.numpy_points()[0, : out.counts[0], :3]
         spreads[mc] = p[:, 1].std()
         if mc:
@@ -65,7 +67,8 @@ def test_gather_kernel_matches_host_reference(device, rng):
     centres = rng.uniform(-50, 50, (len(counts), 3)) + [100, 0, 0]
     pts, refl, labels = _frame(rng, centres, counts)
     refl[labels == 1] = np.nan  # a cluster without intensity
-    out = Accumulator(AccumulateConfig(sample_points=64), device=device).update((pts, refl, labels), 0.0)
+    acc = Accumulator.from_config(AccumulateConfig(sample_points=64), device=device)
+    out = acc.update(detection(pts, refl, labels, device=device), 0.0)
     sets = [np.c_[pts[labels == i], refl[labels == i]] for i in range(len(counts))]
     ref = pad_point_sets(sets, 64)
     got = out.numpy_points()
@@ -77,23 +80,23 @@ def test_gather_kernel_matches_host_reference(device, rng):
 
 
 def test_association_gate_and_noise(device, rng):
-    acc = Accumulator(AccumulateConfig(range_edges_m=(), frames=(3,), gate_m=1.0), device=device)
+    acc = Accumulator.from_config(AccumulateConfig(range_edges_m=(), frames=(3,), gate_m=1.0), device=device)
     pts, refl, labels = _frame(rng, np.array([[60.0, 0, 5]]), [4])
-    acc.update((pts, refl, labels), 0.0)
+    acc.update(detection(pts, refl, labels, device=device), 0.0)
     # the next frame's cluster is 5 m away: outside the gate, so no history is used;
     # noise points (label -1) are never gathered
     pts2, refl2, labels2 = _frame(rng, np.array([[60.0, 5.0, 5]]), [4])
     noise = rng.uniform(0, 1, (3, 3)).astype(np.float32)
-    out = acc.update((np.r_[pts2, noise], np.r_[refl2, [1, 2, 3]].astype(np.float32), np.r_[labels2, [-1, -1, -1]]), 0.1)
+    out = acc.update(detection(np.r_[pts2, noise], np.r_[refl2, [1, 2, 3]].astype(np.float32), np.r_[labels2, [-1, -1, -1]], device=device), 0.1)
     assert out.frames.tolist() == [1] and out.point_total.tolist() == [4]
 
 
 def _linked_frames(device, track, cfg=None):
     """frames used by the last cluster of a one-cluster sequence [(time, centre)]."""
-    acc = Accumulator(cfg or AccumulateConfig(range_edges_m=(), frames=(10,)), device=device)
+    acc = Accumulator.from_config(cfg or AccumulateConfig(range_edges_m=(), frames=(10,)), device=device)
     for t, centre in track:
         pts = np.asarray([centre], np.float32)
-        out = acc.update((pts, np.zeros(1, np.float32), np.zeros(1, np.int32)), t)
+        out = acc.update(detection(pts, np.zeros(1, np.float32), np.zeros(1, np.int32), device=device), t)
     return int(out.frames[0])
 
 
@@ -117,23 +120,23 @@ def test_association_gate_grows_with_time_unseen(device, track, frames):
 
 def test_bad_input(device):
     with pytest.raises(InputError, match="accumulate.frames"):
-        Accumulator(AccumulateConfig(frames=(1, 3)), device=device)
-    acc = Accumulator(AccumulateConfig(), device=device)
+        Accumulator.from_config(AccumulateConfig(frames=(1, 3)), device=device)
+    acc = Accumulator.from_config(AccumulateConfig(), device=device)
     with pytest.raises(InputError, match="labels"):
-        acc.update((np.zeros((3, 3), np.float32), np.zeros(3, np.float32), np.zeros(2, np.int32)), 0.0)
+        acc.update(detection(np.zeros((3, 3), np.float32), np.zeros(3, np.float32), np.zeros(2, np.int32), device=device), 0.0)
     with pytest.raises(InputError, match="frames must be"):
-        acc.update((np.zeros((3, 3), np.float32), np.zeros(3, np.float32), np.zeros(3, np.int32)), 0.0, frames=11)
-    empty = acc.update((np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32)), 1.0)
+        acc.update(detection(np.zeros((3, 3), np.float32), np.zeros(3, np.float32), np.zeros(3, np.int32), device=device), 0.0, frames=11)
+    empty = acc.update(detection(np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32), device=device), 1.0)
     assert len(empty) == 0
 
 
 def test_a_missed_frame_does_not_break_the_chain(device, rng):
     # a far object returns nothing in frame 2: frames 0, 1, 3, 4 still accumulate
-    acc = Accumulator(AccumulateConfig(range_edges_m=(), frames=(5,)), device=device)
+    acc = Accumulator.from_config(AccumulateConfig(range_edges_m=(), frames=(5,)), device=device)
     for f in range(5):
         c = np.array([[220.0, 2.0 * 0.1 * f, 30.0]])
         frame = _frame(rng, c, [3]) if f != 2 else (np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32))
-        out = acc.update(frame, 0.1 * f)
+        out = acc.update(detection(*frame, device=device), 0.1 * f)
     assert out.frames.tolist() == [4] and out.point_total.tolist() == [12]
     np.testing.assert_allclose(out.velocity[0], [0, 2.0, 0], atol=0.6)
 
@@ -143,11 +146,11 @@ def test_motion_compensation_within_a_frame(device):
     rng = np.random.default_rng(3)
     spreads = {}
     for mc in (False, True):
-        acc = Accumulator(AccumulateConfig(range_edges_m=(), frames=(1,), motion_compensation=mc), device=device)
+        acc = Accumulator.from_config(AccumulateConfig(range_edges_m=(), frames=(1,), motion_compensation=mc), device=device)
         for f in range(6):
             offsets = rng.uniform(0, 0.1, 40).astype(np.float32)
             pts = np.c_[np.full(40, 90.0), 20.0 * (0.1 * f + offsets), np.full(40, 15.0)] + rng.normal(0, 0.03, (40, 3))
-            out = acc.update((None, pts.astype(np.float32), np.full(40, 30, np.float32), offsets, np.zeros(40, np.int32)), 0.1 * f)
+            out = acc.update(detection(None, pts.astype(np.float32), np.full(40, 30, np.float32), offsets, np.zeros(40, np.int32), device=device), 0.1 * f)
         p = out.numpy_points()[0, : out.counts[0], :3]
         spreads[mc] = p[:, 1].std()
     assert spreads[False] > 0.5  # uniform over 2 m
@@ -255,11 +258,11 @@ def test_vectorised_path_matches_reference_on_a_multi_frame_scene(device, mc):
     # predecessors), noise, and time going backwards once (reset)
     rng = np.random.default_rng(11)
     cfg = AccumulateConfig(motion_compensation=mc, sample_points=16)
-    acc = Accumulator(cfg, device=device)
+    acc = Accumulator.from_config(cfg, device=device)
     ref = _ReferenceAccumulator(cfg, acc.depth)
     times = [0.1 * f for f in range(16)] + [0.05 + 0.1 * f for f in range(6)]
     for f, (t, pts, refl, offs, labels) in enumerate(_moving_clusters(rng, 40, 12, times)):
-        got = acc.update((None, pts, refl, offs, labels), t)
+        got = acc.update(detection(None, pts, refl, offs, labels, device=device), t)
         want = ref.update(pts, refl, offs, labels, t, cfg.sample_points)
         assert got.frames.tolist() == want["frames"], f
         assert got.point_total.tolist() == want["total"], f
@@ -275,12 +278,12 @@ def test_association_kernel_matches_kdtree(device):
     from scipy.spatial import cKDTree
 
     rng = np.random.default_rng(4)
-    acc = Accumulator(AccumulateConfig(gate_m=1.5, gate_unknown_speed_mps=0.0), device=device)
+    acc = Accumulator.from_config(AccumulateConfig(gate_m=1.5, gate_unknown_speed_mps=0.0), device=device)
     cand = np.c_[rng.uniform(0, 300, 3000), rng.uniform(-80, 80, 3000), rng.uniform(0, 60, 3000)]
     queries = np.r_[cand[:2000] + rng.normal(0, 0.8, (2000, 3)), rng.uniform(-50, 350, (500, 3))]
     for t, centres in ((0.0, cand), (0.1, queries)):
         # one point per cluster: the centroid is the point (float32)
-        acc.update((centres.astype(np.float32), np.zeros(len(centres), np.float32), np.arange(len(centres))), t)
+        acc.update(detection(centres.astype(np.float32), np.zeros(len(centres), np.float32), np.arange(len(centres)), device=device), t)
     got, age = acc.predecessors()
     c32, q32 = cand.astype(np.float32).astype(np.float64), queries.astype(np.float32).astype(np.float64)
     dist, want = cKDTree(c32).query(q32, distance_upper_bound=1.5)
@@ -428,13 +431,13 @@ def test_kernels_equal_the_host_implementation(device, mc):
     # CPU backend, to float rounding on a GPU (fused multiply-adds)
     rng = np.random.default_rng(12)
     cfg = AccumulateConfig(motion_compensation=mc, sample_points=16)
-    acc = Accumulator(cfg, device=device, capacity=64, cluster_capacity=8)  # grows on the way
+    acc = Accumulator.from_config(cfg, device=device, capacity=64, cluster_capacity=8)  # grows on the way
     ref = _HostAccumulator(cfg, acc.depth)
     times = [0.1 * f for f in range(18)] + [0.05 + 0.1 * f for f in range(5)]
     exact = device == "cpu"
     for f, (t, pts, refl, offs, labels) in enumerate(_moving_clusters(rng, 60, 14, times)):
         frames = 7 if f == 12 else None
-        got = acc.update((None, pts, refl, offs, labels), t, frames=frames)
+        got = acc.update(detection(None, pts, refl, offs, labels, device=device), t, frames=frames)
         want = ref.update(pts, refl, offs, labels, t, frames)
         assert got.frames.tolist() == want["frames"].tolist(), f
         assert got.point_total.tolist() == want["total"].tolist(), f

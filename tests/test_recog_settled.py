@@ -9,6 +9,8 @@ from liswarm.config import AccumulateConfig, ClassifyConfig
 from liswarm.recognition.settled import SettledLabels
 from liswarm.stages.accumulate import Accumulator
 
+from detections import detection
+
 
 class _RuleClassifier:
     """Labels a cluster by the side of a plane its centroid lies on; records what it was given."""
@@ -37,11 +39,11 @@ def _frame(rng, centres, counts):
 
 
 def _run(frames, cfg, clf, device="cpu"):
-    acc = Accumulator(AccumulateConfig(), device=device)
+    acc = Accumulator.from_config(AccumulateConfig(), device=device)
     settled = SettledLabels(cfg, acc.depth)
     out = []
     for f, (pts, refl, lab) in enumerate(frames):
-        samples = acc.update((pts, refl, lab), 0.1 * f)
+        samples = acc.update(detection(pts, refl, lab, device=device), 0.1 * f)
         labels, scores = settled.predict(clf, samples, *acc.predecessors())
         out.append((np.asarray(samples.centroid)[:, 0].round(0), labels, scores, settled.reused))
     return out
@@ -87,13 +89,13 @@ def test_a_changed_answer_is_taken_within_the_recheck_period(device, rng):
     frames = [_frame(rng, centres, counts) for _ in range(30)]
     cfg = ClassifyConfig(settled_frames=2, settled_recheck_frames=5)
     clf = _RuleClassifier()
-    acc = Accumulator(AccumulateConfig(), device=device)
+    acc = Accumulator.from_config(AccumulateConfig(), device=device)
     settled = SettledLabels(cfg, acc.depth)
     flipped_at = 10
     for f, (pts, refl, lab) in enumerate(frames):
         if f == flipped_at:
             clf.flip_x = 1e9  # from now on the network calls everything a drone
-        samples = acc.update((pts, refl, lab), 0.1 * f)
+        samples = acc.update(detection(pts, refl, lab, device=device), 0.1 * f)
         labels, _ = settled.predict(clf, samples, *acc.predecessors())
         if f >= flipped_at + 5:
             assert (labels == "drone").all(), f
@@ -104,11 +106,12 @@ def test_time_going_back_restarts_the_streaks(rng):
     centres = np.c_[rng.uniform(20, 80, 10), np.zeros(10), np.full(10, 10.0)]
     frames = [_frame(rng, centres, np.full(10, 6)) for _ in range(8)]
     clf = _RuleClassifier()
-    acc = Accumulator(AccumulateConfig(), device="cpu")
+    device = "cpu"
+    acc = Accumulator.from_config(AccumulateConfig(), device=device)
     settled = SettledLabels(ClassifyConfig(settled_frames=2, settled_recheck_frames=100), acc.depth)
     reused = []
     for f, t in enumerate([0.0, 0.1, 0.2, 0.3, 0.05, 0.15, 0.25]):  # a new sequence at 0.05
-        samples = acc.update(frames[f], t)
+        samples = acc.update(detection(*frames[f], device=device), t)
         settled.predict(clf, samples, *acc.predecessors())
         reused.append(settled.reused)
     assert reused == [0, 0, 10, 10, 0, 0, 10]

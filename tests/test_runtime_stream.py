@@ -57,7 +57,7 @@ class _DetectPipeline:
 
         self.config = Config()
         self.device = device
-        self.detector = Detector(self.config, device=device)
+        self.detector = Detector.from_config(self.config, device=device)
         self.seen = 0
 
     def step(self, frame):

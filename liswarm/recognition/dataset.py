@@ -141,7 +141,7 @@ class VoxelDownsample:
         from liswarm.stages.downsample import VoxelDownsampler
 
         self.device = device
-        self.downsampler = VoxelDownsampler(config or DownsampleConfig(), device=device)
+        self.downsampler = VoxelDownsampler.from_config(config or DownsampleConfig(), device=device)
 
     def __call__(self, frame):
         import warp as wp
@@ -267,9 +267,9 @@ def build_dataset(
         device: Warp device of the ray caster and the accumulator ("cpu", "cuda:0").
         progress: optional wrapper of the scene loop, e.g. `liswarm.progress.progress`.
     """
-    from liswarm.config import AccumulateConfig
     from liswarm.sim import SensorConfig
     from liswarm.stages.accumulate import Accumulator
+    from liswarm.stages.detect import DetectionResult
 
     rng = np.random.default_rng(seed)
     sensor = SensorConfig()
@@ -281,18 +281,18 @@ def build_dataset(
             sim, kinds, spd, span, refl = _target_scene(rng, sensor, targets_per_scene, seconds, ranges, speeds, device)
             frames = sim.frames()
         accs = {
-            k: Accumulator(
-                AccumulateConfig(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation, sample_points=sample_points),
-                device=device,
-            )
+            k: Accumulator(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation,
+                           sample_points=sample_points, device=device)
             for k in frame_counts
         }
         for f, frame in enumerate(frames):
             if downsample is not None:
                 frame = downsample(frame)
             lab, owner = _frame_clusters(frame, segment, eps)
+            detection = DetectionResult.from_arrays(frame.points, lab, reflectivity=frame.reflectivity,
+                                                    offset_s=frame.offset_s, device=device)
             for k, acc in accs.items():
-                out = acc.update((None, frame.points, frame.reflectivity, frame.offset_s, lab), frame.time_s)
+                out = acc.update(detection, frame.time_s)
                 if f + 1 < k or len(out) == 0:
                     continue
                 keep = (owner >= 0) & (owner < len(kinds))

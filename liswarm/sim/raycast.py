@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from liswarm.capacity import grown_capacity
 from liswarm.device import init_warp, resolve_device
 
 __all__ = ["RayCaster"]
@@ -54,7 +55,8 @@ class RayCaster:
 
         self.kernels = kernels
         self._meshes = [self._mesh(v, f) for v, f in meshes]
-        self.mesh_ids = wp.array(np.array([m.id for m in self._meshes], dtype=np.uint64), dtype=wp.uint64, device=self.device)
+        ids = np.array([m.id for m in self._meshes], dtype=np.uint64)
+        self.mesh_ids = wp.array(ids, dtype=wp.uint64, device=self.device)
         self.mesh_radius = np.array([np.linalg.norm(np.asarray(v, dtype=np.float64), axis=1).max() for v, _ in meshes])
         self._static = None
         self._static_refl = wp.zeros(1, dtype=wp.float32, device=self.device)
@@ -81,7 +83,7 @@ class RayCaster:
     def _grow(self, table: dict, spec: dict, capacity: int, need: int) -> int:
         if need <= capacity and table:
             return capacity
-        capacity = max(need, int(capacity * 1.5), 16)
+        capacity = grown_capacity(max(need, 16), capacity)
         wp = self.wp
         for name, dtype in spec.items():
             dtype = dtype[0] if isinstance(dtype, tuple) else dtype

@@ -1,8 +1,27 @@
-"""Small Warp array helpers shared by the detection stages."""
+"""Small Warp array helpers and the record the detection stages hand each other."""
 
 from __future__ import annotations
 
-__all__ = ["head"]
+from dataclasses import dataclass
+
+__all__ = ["DevicePoints", "head"]
+
+
+@dataclass(frozen=True)
+class DevicePoints:
+    """Points one stage hands the next, left on the device.
+
+    Attributes:
+        points: ``wp.array(vec3)`` positions [m]; reflectivity, offset_s: ``wp.array(float32)``
+            (NaN = no reflectivity; point time in the frame [s]). Views into the producing stage's
+            buffers, at least ``count`` rows (capacity-long after a capacity-wide launch).
+        count: ``wp.array(int32)`` [1], the valid rows, on the device.
+    """
+
+    points: object
+    reflectivity: object
+    offset_s: object
+    count: object
 
 
 def head(array, n: int):

@@ -22,10 +22,11 @@ the CPU backend (to float rounding on a GPU, which may fuse multiply-adds).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from liswarm.capacity import grown_capacity
 from liswarm.config import AccumulateConfig
 from liswarm.errors import InputError
 from liswarm.recognition.samples import ClusterSamples
@@ -33,7 +34,6 @@ from liswarm.recognition.samples import ClusterSamples
 __all__ = ["Accumulator"]
 
 VELOCITY_FRAMES = 10  # history kept for the velocity estimate [frames]
-_ROW_WIDTH = 9  # sample rows read back: total, frames, centre xyz, range, velocity xyz
 
 
 @dataclass
@@ -46,50 +46,29 @@ class _Frame:
     slot: int  # ring slot of its points and table slot of its rows
 
 
-def _split_input(result):
-    """(points [M,3], reflectivity [M], offset_s [M], labels [M]) of a DetectionResult or a tuple."""
-    offsets = None
-    if isinstance(result, tuple):
-        if len(result) == 5:  # (clusters, points, reflectivity, offset_s, labels)
-            _, points, refl, offsets, labels = result
-        elif len(result) == 3:
-            points, refl, labels = result
-        else:
-            raise InputError(f"Accumulator.update: expected a DetectionResult or a 3/5-tuple, got a {len(result)}-tuple")
-    else:
-        points, refl, labels = result.points, result.reflectivity, result.labels
-        offsets = getattr(result, "offset_s", None)
-    points = np.asarray(points, np.float32).reshape(-1, 3)
-    labels = np.asarray(labels).astype(np.int32, copy=False).reshape(-1)
-    refl = np.full(len(points), np.nan, np.float32) if refl is None else np.asarray(refl, np.float32).reshape(-1)
-    offsets = np.zeros(len(points), np.float32) if offsets is None else np.asarray(offsets, np.float32).reshape(-1)
-    if len(labels) != len(points) or len(refl) != len(points) or len(offsets) != len(points):
-        raise InputError(
-            f"Accumulator.update: points has {len(points)} rows, reflectivity {len(refl)}, offset_s {len(offsets)}, labels {len(labels)}"
-        )
-    return points, refl, offsets, labels
-
-
 class Accumulator:
     """Keeps the last frames' cluster points and rows on the device and builds per-cluster samples.
 
     Args:
-        config: band edges, frames per band, motion compensation, association gate, n.
         device: Warp device of the ring, the tables and the output ("cpu", "cuda:0", None = default).
-        capacity: points per ring slot before it grows (x2 or to the need).
-        cluster_capacity: clusters per table slot before it grows (x2 or to the need).
+        capacity: points per ring slot before it grows (`liswarm.capacity.grown_capacity`).
+        cluster_capacity: clusters per table slot before it grows (`liswarm.capacity.grown_capacity`).
+        **settings: band edges, frames per band, motion compensation, association gate, sample
+            points: the fields of `AccumulateConfig` by name (its defaults otherwise).
     """
 
-    def __init__(self, config: AccumulateConfig | None = None, *, device=None, capacity: int = 1 << 14,
-                 cluster_capacity: int = 1 << 10):
+    def __init__(self, *, device=None, capacity: int = 1 << 14, cluster_capacity: int = 1 << 10, **settings):
         from liswarm.device import init_warp, resolve_device
         from liswarm.kernels import accumulate as kernels
 
-        self.config = config or AccumulateConfig()
-        cfg = self.config
+        try:
+            self.config = cfg = AccumulateConfig(**settings)
+        except TypeError as exc:
+            raise InputError(f"accumulate: {exc}") from None
         if len(cfg.frames) != len(cfg.range_edges_m) + 1 or any(f < 1 for f in cfg.frames):
             raise InputError(
-                f"accumulate.frames: need {len(cfg.range_edges_m) + 1} counts >= 1 for edges {cfg.range_edges_m}, got {cfg.frames}"
+                f"accumulate.frames: need {len(cfg.range_edges_m) + 1} counts >= 1 for edges {cfg.range_edges_m}, "
+                f"got {cfg.frames}"
             )
         if cfg.sample_points < 1:
             raise InputError(f"accumulate.sample_points: must be >= 1, got {cfg.sample_points}")
@@ -112,6 +91,12 @@ class Accumulator:
         self._grow_tables(max(int(cluster_capacity), 1))
         self._grow_sort(max(int(capacity), 1))
 
+    @classmethod
+    def from_config(cls, config: AccumulateConfig, *, device=None, capacity: int = 1 << 14,
+                    cluster_capacity: int = 1 << 10) -> Accumulator:
+        """The accumulator of an `AccumulateConfig` section."""
+        return cls(device=device, capacity=capacity, cluster_capacity=cluster_capacity, **asdict(config))
+
     # ------------------------------------------------------------------ public
     def reset(self):
         """Forgets the history (e.g. at a gap in the recording)."""
@@ -126,11 +111,10 @@ class Accumulator:
         """Adds one frame and returns the samples of its clusters.
 
         Args:
-            result: a DetectionResult (its device arrays are read in place when they live on this
-                accumulator's device; labels -1 = noise) or a tuple (points [M,3], reflectivity
-                [M], labels [M]) or (clusters, points, reflectivity, offset_s, labels). Labels are
-                0..K-1. ``offset_s`` (point time after ``time_s``) lets motion compensation undo
-                the smear within a frame.
+            result: the frame's `DetectionResult` (its device arrays are read in place when they
+                live on this accumulator's device, else copied; labels 0..K-1, -1 = noise;
+                `DetectionResult.from_arrays` makes one of host arrays). Its ``offset_s`` (point
+                time after ``time_s``) lets motion compensation undo the smear within a frame.
             time_s: frame time [s].
             frames: accumulate this many frames for every cluster instead of by range.
 
@@ -163,29 +147,30 @@ class Accumulator:
     # ----------------------------------------------------------------- private
     def _device_inputs(self, result):
         """(points vec3, reflectivity, offset_s, labels, cluster count) as Warp arrays on this device."""
+        from liswarm.stages.detect import DetectionResult
+
+        if not isinstance(result, DetectionResult):
+            raise InputError(f"Accumulator.update: expected a DetectionResult, got {type(result).__name__}")
         wp, dev = self._wp, self.device
-        arrays = [getattr(result, name, None) for name in
-                  ("device_points", "device_reflectivity", "device_offset_s", "device_labels")]
-        if not isinstance(result, tuple) and all(isinstance(a, wp.array) for a in arrays) and \
-                all(str(a.device) == str(wp.get_device(dev)) for a in arrays):
-            m = arrays[0].shape[0]
-            if any(a.shape[0] != m for a in arrays[1:]):
-                raise InputError(f"Accumulator.update: device arrays of {[a.shape[0] for a in arrays]} rows")
-            clusters = getattr(result, "clusters", None)
-            k = int(clusters.cluster_count) if clusters is not None else int(arrays[3].numpy().max(initial=-1)) + 1
-            return (*arrays, k)
-        points, refl, offsets, labels = _split_input(result)
-        k = int(labels.max()) + 1 if len(labels) else 0
-        up = lambda a, dtype: wp.array(a, dtype=dtype, device=dev)  # noqa: E731
-        return up(points, wp.vec3), up(refl, wp.float32), up(offsets, wp.float32), up(labels, wp.int32), max(k, 0)
+        arrays = [result.device_points, result.device_reflectivity, result.device_offset_s, result.device_labels]
+        here = str(wp.get_device(dev))
+        if not all(isinstance(a, wp.array) and str(a.device) == here for a in arrays):
+            # another device's (or host) arrays: through the host copies
+            host = (result.points, result.reflectivity, result.offset_s, result.labels)
+            dtypes = (wp.vec3, wp.float32, wp.float32, wp.int32)
+            arrays = [wp.array(a, dtype=t, device=dev) for a, t in zip(host, dtypes)]
+        m = arrays[0].shape[0]
+        if any(a.shape[0] != m for a in arrays[1:]):
+            raise InputError(f"Accumulator.update: per-point arrays of {[a.shape[0] for a in arrays]} rows")
+        return (*arrays, int(result.clusters.cluster_count))
 
     def _reserve(self, point_count: int, cluster_count: int):
         if point_count > self._capacity:
-            self._grow_ring(max(point_count, 2 * self._capacity))
+            self._grow_ring(grown_capacity(point_count, self._capacity))
         if cluster_count > self._cluster_capacity:
-            self._grow_tables(max(cluster_count, 2 * self._cluster_capacity))
+            self._grow_tables(grown_capacity(cluster_count, self._cluster_capacity))
         if point_count > self._sort_capacity:
-            self._grow_sort(max(point_count, 2 * self._sort_capacity))
+            self._grow_sort(grown_capacity(point_count, self._sort_capacity))
 
     def _grow_ring(self, capacity: int):
         """Ring of ``capacity`` points per slot; the history's points move to the new strides."""
@@ -227,7 +212,7 @@ class Accumulator:
         self._seg_shift = z(capacity * depth, wp.vec3)
         self._sample_seg, self._sample_total = z(capacity, wp.int32), z(capacity, wp.int32)
         self._sample_centre, self._sample_velocity = z(capacity, wp.vec3), z(capacity, wp.vec3)
-        self._rows = wp.zeros((capacity, _ROW_WIDTH), dtype=wp.float64, device=dev)
+        self._rows = wp.zeros((capacity, self._k.SAMPLE_ROW_WIDTH), dtype=wp.float64, device=dev)
 
     def _grow_sort(self, capacity: int):
         wp, dev = self._wp, self.device
@@ -303,7 +288,8 @@ class Accumulator:
         wp.launch(k.fill_candidates, dim=total,
                   inputs=[ages["first"], ages["slot"], ages["time"], self._open, self._open_pos, t["centroid"],
                           t["velocity"], t["chain_age"], ages["past"], kc, self.depth, f64(cur.time_s),
-                          f64(cfg.gate_m), f64(cfg.gate_growth_mps), f64(cfg.gate_unknown_speed_mps), f64(cfg.gate_max_m)],
+                          f64(cfg.gate_m), f64(cfg.gate_growth_mps), f64(cfg.gate_unknown_speed_mps),
+                          f64(cfg.gate_max_m)],
                   outputs=[self._cand, self._cand_f32, self._cand_age, self._cand_idx, self._cand_gate2], device=dev)
         oldest_s = cur.time_s - self._history[-ages["past"]].time_s
         gate = min(cfg.gate_m + max(cfg.gate_growth_mps, cfg.gate_unknown_speed_mps) * oldest_s, cfg.gate_max_m)
@@ -354,7 +340,7 @@ class Accumulator:
                           self._cluster_capacity, self._capacity],
                   outputs=[*seg, *sample, self._rows], device=dev)
         rows = self._rows[:c].numpy()  # the per-cluster rows: the frame's one read at the end
-        total = rows[:, 0].astype(np.int64)
+        total = rows[:, k.SAMPLE_TOTAL].astype(np.int64)
         if total.max(initial=0) > np.iinfo(np.int32).max // max(n, 1):
             raise InputError(f"Accumulator: a cluster accumulated {int(total.max())} points, too many to sample")
         # a fresh buffer per frame: the caller may still hold the previous samples; every
@@ -370,10 +356,10 @@ class Accumulator:
             points=wp.to_torch(out),
             counts=np.minimum(total, n).astype(np.int32),
             point_total=total.astype(np.int32),
-            frames=rows[:, 1].astype(np.int32),
-            centroid=rows[:, 2:5].astype(np.float32),
-            range_m=rows[:, 5].astype(np.float32),
-            velocity=rows[:, 6:9].astype(np.float32),
+            frames=rows[:, k.SAMPLE_FRAMES].astype(np.int32),
+            centroid=rows[:, k.SAMPLE_CENTRE : k.SAMPLE_CENTRE + 3].astype(np.float32),
+            range_m=rows[:, k.SAMPLE_RANGE].astype(np.float32),
+            velocity=rows[:, k.SAMPLE_VELOCITY : k.SAMPLE_VELOCITY + 3].astype(np.float32),
         )
 
     def predecessors(self) -> tuple[np.ndarray, np.ndarray]:

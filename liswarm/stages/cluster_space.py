@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+from liswarm.capacity import grown_capacity
+from liswarm.config import ClusterConfig
 from liswarm.device import init_warp
 from liswarm.errors import InputError
 
@@ -41,6 +43,11 @@ class ClusterSpace:
         if space == "angular":
             self.coords = self.wp.zeros(max(int(capacity), 1), dtype=self.wp.vec3, device=device)
 
+    @classmethod
+    def from_config(cls, config: ClusterConfig, *, capacity: int = 1 << 16, device=None) -> ClusterSpace:
+        """The space of a `ClusterConfig` section (its space and reference_range_m)."""
+        return cls(config.space, reference_range_m=config.reference_range_m, capacity=capacity, device=device)
+
     def bound(self, max_range_m: float) -> float:
         """An upper bound on |coordinate| of mapped points whose range is at most ``max_range_m``."""
         if self.space == "metric":
@@ -48,13 +55,14 @@ class ClusterSpace:
         return max(float(max_range_m), 3.1416 * self.reference_range_m)
 
     def reserve(self, count: int) -> bool:
-        """Grows the buffer to ``count`` rows (x1.5 at least); True if it was reallocated.
+        """Grows the buffer to ``count`` rows (`grown_capacity`); True if it was reallocated.
 
         Call it outside CUDA graph capture: `run` then allocates nothing.
         """
         if self.space == "metric" or count <= self.coords.shape[0]:
             return False
-        self.coords = self.wp.zeros(max(count, int(self.coords.shape[0] * 1.5) + 1), dtype=self.wp.vec3, device=self.device)
+        rows = grown_capacity(count, self.coords.shape[0])
+        self.coords = self.wp.zeros(rows, dtype=self.wp.vec3, device=self.device)
         return True
 
     def run(self, points, count: int):
@@ -65,5 +73,6 @@ class ClusterSpace:
         self.reserve(count)
         from liswarm.kernels import cluster_space as k
 
-        wp.launch(k.compute_angular_coordinates, dim=count, inputs=[points, self.reference_range_m], outputs=[self.coords], device=self.device)
+        wp.launch(k.compute_angular_coordinates, dim=count, inputs=[points, self.reference_range_m],
+                  outputs=[self.coords], device=self.device)
         return self.coords

@@ -4,8 +4,8 @@ Keys are sorted (`wp.utils.radix_sort_pairs`, 64-bit), runs of equal keys found 
 and an inclusive `array_scan`; one thread per run reduces it. Voxels come out in key order
 (band, then x, y, z). The voxel count stays in a device array (`VoxelResult.voxel_count_device`);
 `run` reads it back once at the end unless ``read_count=False``. `enqueue` takes the point count as
-a device array and spans the capacity (rows past the count get a key that sorts last), so it can
-be captured once in a CUDA graph and replayed for any frame size up to the capacity.
+a device array and by default spans the capacity (rows past the count get a key that sorts last),
+so it can be captured once in a CUDA graph and replayed for any frame size up to the capacity.
 """
 
 from __future__ import annotations
@@ -14,12 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from liswarm.capacity import grown_capacity
 from liswarm.config import DownsampleConfig
 from liswarm.device import init_warp, resolve_device
 from liswarm.errors import InputError
-from liswarm.stages._arrays import head
+from liswarm.stages._arrays import DevicePoints, head
 
-__all__ = ["VoxelDownsampler", "VoxelResult", "validate_downsample_config"]
+__all__ = ["VoxelDownsampler", "VoxelOutputs", "VoxelResult", "validate_downsample_voxels"]
 
 
 @dataclass
@@ -45,10 +46,20 @@ class VoxelResult:
     passed_device: object
 
 
-def validate_downsample_config(config: DownsampleConfig) -> tuple[list[float], list[float]]:
-    """Checks the band edges and voxel sizes; returns them as lists."""
-    edges = [float(e) for e in config.range_steps_m]
-    sizes = [float(s) for s in config.voxel_sizes_m]
+@dataclass(frozen=True)
+class VoxelOutputs(DevicePoints):
+    """What `VoxelDownsampler.enqueue` leaves on the device: voxel centroids, their mean finite
+    reflectivity, earliest point time and count (``count``); ``point_count`` (``wp.array(int32)``)
+    points merged into each voxel, ``passed`` (``wp.array(int32)`` [1]) points too far out for a key."""
+
+    point_count: object = None
+    passed: object = None
+
+
+def validate_downsample_voxels(range_steps_m, voxel_sizes_m) -> tuple[list[float], list[float]]:
+    """Checks the band edges [m] and voxel sizes [m]; returns them as lists."""
+    edges = [float(e) for e in range_steps_m]
+    sizes = [float(s) for s in voxel_sizes_m]
     if len(sizes) != len(edges) + 1:
         raise InputError(
             f"downsample.voxel_sizes_m: needs {len(edges) + 1} sizes for {len(edges)} range_steps_m, got {len(sizes)}"
@@ -66,14 +77,16 @@ class VoxelDownsampler:
     """Merges the points of each range-dependent voxel.
 
     Args:
-        config: band edges and voxel sizes.
-        capacity: points the buffers hold before they grow (x1.5 or to the frame size).
+        range_steps_m: band edges [m], ascending (E of them).
+        voxel_sizes_m: voxel side per band [m], near to far (E + 1 of them).
+        capacity: points the buffers hold before they grow (`liswarm.capacity.grown_capacity`).
         device: Warp device; None = Warp's default.
     """
 
-    def __init__(self, config: DownsampleConfig | None = None, *, capacity: int = 1 << 16, device=None):
-        self.config = config or DownsampleConfig()
-        edges, sizes = validate_downsample_config(self.config)
+    def __init__(self, *, range_steps_m=DownsampleConfig.range_steps_m, voxel_sizes_m=DownsampleConfig.voxel_sizes_m,
+                 capacity: int = 1 << 16, device=None):
+        edges, sizes = validate_downsample_voxels(range_steps_m, voxel_sizes_m)
+        self.range_steps_m, self.voxel_sizes_m = tuple(edges), tuple(sizes)
         self.wp = init_warp()
         from liswarm.kernels import downsample as kernels
 
@@ -89,6 +102,12 @@ class VoxelDownsampler:
         self.capacity = 0
         self._allocate(max(int(capacity), 1))
 
+    @classmethod
+    def from_config(cls, config: DownsampleConfig, *, capacity: int = 1 << 16, device=None) -> VoxelDownsampler:
+        """The stage of a `DownsampleConfig` section (its ``enabled`` is the caller's to check)."""
+        return cls(range_steps_m=config.range_steps_m, voxel_sizes_m=config.voxel_sizes_m, capacity=capacity,
+                   device=device)
+
     def _allocate(self, capacity: int):
         wp, dev = self.wp, self.device
         self.capacity = capacity
@@ -102,10 +121,10 @@ class VoxelDownsampler:
         self.point_count = wp.zeros(capacity, dtype=wp.int32, device=dev)
 
     def reserve(self, count: int) -> bool:
-        """Grows the buffers to hold ``count`` points (x1.5 at least); True if they were reallocated."""
+        """Grows the buffers to hold ``count`` points (`grown_capacity`); True if they were reallocated."""
         if count <= self.capacity:
             return False
-        self._allocate(max(int(count), int(self.capacity * 1.5) + 1))
+        self._allocate(grown_capacity(count, self.capacity))
         return True
 
     def run(self, points, reflectivity, offset_s, count: int, *, read_count: bool = True) -> VoxelResult:
@@ -126,24 +145,23 @@ class VoxelDownsampler:
             self.voxel_count.zero_()
             return self._result(0, read_count)
         self.point_count_in.fill_(n)
-        self.launch(points, reflectivity, offset_s, self.point_count_in, n)
+        self.enqueue(points, reflectivity, offset_s, self.point_count_in, dim=n)
         return self._result(int(self.voxel_count.numpy()[0]) if read_count else -1, read_count)
 
-    def enqueue(self, points, reflectivity, offset_s, count) -> VoxelResult:
-        """`launch` over the whole capacity with the count on the device: no host read, one CUDA
-        graph for every frame size up to the capacity (call `reserve` first). Capacity-long result."""
-        self.launch(points, reflectivity, offset_s, count, self.capacity)
-        return self._result(-1, False)
-
-    def launch(self, points, reflectivity, offset_s, count, dim: int):
-        """Enqueues the downsampling with no host read and no allocation.
+    def enqueue(self, points, reflectivity, offset_s, count, *, dim: int | None = None) -> VoxelOutputs:
+        """Enqueues the downsampling with no host read and no allocation (call `reserve` first).
 
         Args:
             points, reflectivity, offset_s: ``wp.array`` vec3 / float32 / float32, at least ``count`` rows.
             count: ``wp.array(int32)`` [1], the point count on the device.
-            dim: threads per launch, count <= dim <= capacity (rows past the count sort last).
+            dim: threads per launch, count <= dim <= capacity (rows past the count sort last);
+                None = the capacity (one CUDA graph serves every frame size up to it).
+
+        Returns:
+            `VoxelOutputs`: views of this stage's buffers, capacity-long, valid until its next run.
         """
         wp, k, dev = self.wp, self.kernels, self.device
+        dim = self.capacity if dim is None else int(dim)
         self.passed.zero_()
         wp.launch(k.compute_voxel_keys, dim=dim, inputs=[points, self.edges, self.sizes, self.edge_count, count],
                   outputs=[self.keys, self.index, self.passed], device=dev)
@@ -157,6 +175,8 @@ class VoxelDownsampler:
             outputs=[self.centroid, self.reflectivity, self.offset_s, self.point_count, self.voxel_count],
             device=dev,
         )
+        return VoxelOutputs(self.centroid, self.reflectivity, self.offset_s, self.voxel_count, self.point_count,
+                            self.passed)
 
     def _result(self, v: int, sliced: bool) -> VoxelResult:
         end = v if sliced else self.capacity

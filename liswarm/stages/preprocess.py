@@ -11,18 +11,23 @@ path, which reads back the kept count, removed counts and the plane at the end.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from liswarm.capacity import grown_capacity
 from liswarm.config import PreprocessConfig
 from liswarm.device import init_warp, resolve_device
 from liswarm.errors import InputError
-from liswarm.stages._arrays import head
+from liswarm.kernels import preprocess as kernels
+from liswarm.stages._arrays import DevicePoints, head
 
-__all__ = ["PreprocessResult", "Preprocessor", "fit_plane_from_moments", "ground_from_state"]
+__all__ = ["REMOVED_REASONS", "PreprocessOutputs", "PreprocessResult", "Preprocessor", "fit_plane_from_moments",
+           "ground_from_state"]
 
-_REASONS = ("reflectivity", "range", "outlier", "ground", "below_height")
+# the removed-count slots' names, in slot order (kernels/preprocess.py REMOVED_*)
+REMOVED_REASONS = ("reflectivity", "range", "outlier", "ground", "below_height")
+assert len(REMOVED_REASONS) == kernels.REMOVED_WIDTH
 # threads summing the inlier moments, whatever the frame size: ~50 points each at 1.5M points
 # (64x fewer same-address float64 atomics), and a summation order fixed by the count alone
 _MOMENT_THREADS = 32768
@@ -47,6 +52,16 @@ class PreprocessResult:
     ground_plane: tuple | None = None
     ground_inliers: int = 0
     removed: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class PreprocessOutputs(DevicePoints):
+    """What `Preprocessor.enqueue` leaves on the device: the kept points (input order) and their
+    count, plus ``removed`` (``wp.array(int32)`` [REMOVED_WIDTH], per `REMOVED_REASONS`) and
+    ``ground`` (``wp.array(float64)`` [GROUND_WIDTH], the plane state: `ground_from_state`)."""
+
+    removed: object = None
+    ground: object = None
 
 
 def fit_plane_from_moments(moments: np.ndarray, origin: np.ndarray):
@@ -77,17 +92,18 @@ class Preprocessor:
     """Denoising, ground removal and height gate for one frame at a time.
 
     Args:
-        config: thresholds (see `PreprocessConfig`).
-        capacity: points the buffers hold before they grow (x1.5 or to the frame size).
+        capacity: points the buffers hold before they grow (`liswarm.capacity.grown_capacity`).
         device: Warp device; None = Warp's default.
+        **settings: thresholds, the fields of `PreprocessConfig` by name (its defaults otherwise).
     """
 
-    def __init__(self, config: PreprocessConfig | None = None, *, capacity: int = 1 << 16, device=None):
-        self.config = config or PreprocessConfig()
+    def __init__(self, *, capacity: int = 1 << 16, device=None, **settings):
+        try:
+            self.config = PreprocessConfig(**settings)
+        except TypeError as exc:
+            raise InputError(f"preprocess: {exc}") from None
         _validate(self.config)
         self.wp = init_warp()
-        from liswarm.kernels import preprocess as kernels
-
         self.kernels = kernels
         self.device = resolve_device(device)
         wp, dev = self.wp, self.device
@@ -95,14 +111,19 @@ class Preprocessor:
         self.planes = wp.zeros(h, dtype=wp.vec4, device=dev)
         self.scores = wp.zeros(h + 1, dtype=wp.int32, device=dev)
         self.moments = wp.zeros(10, dtype=wp.float64, device=dev)
-        self.ground = wp.zeros(8, dtype=wp.float64, device=dev)  # plane state, see kernels GROUND_*
-        self.removed = wp.zeros(len(_REASONS), dtype=wp.int32, device=dev)
+        self.ground = wp.zeros(kernels.GROUND_WIDTH, dtype=wp.float64, device=dev)  # plane state, kernels GROUND_*
+        self.removed = wp.zeros(kernels.REMOVED_WIDTH, dtype=wp.int32, device=dev)
         self.kept = wp.zeros(1, dtype=wp.int32, device=dev)
         self.point_count = wp.zeros(1, dtype=wp.int32, device=dev)  # `run`'s host count, on the device
         self.frame = wp.zeros(1, dtype=wp.int32, device=dev)  # non-empty frames so far (RANSAC seed)
         self.grid = None
         self.capacity = 0
         self._allocate(max(int(capacity), 1))
+
+    @classmethod
+    def from_config(cls, config: PreprocessConfig, *, capacity: int = 1 << 16, device=None) -> Preprocessor:
+        """The stage of a `PreprocessConfig` section."""
+        return cls(capacity=capacity, device=device, **asdict(config))
 
     def _allocate(self, capacity: int):
         wp, dev = self.wp, self.device
@@ -119,10 +140,10 @@ class Preprocessor:
             self.grid.reserve(capacity)  # before any graph capture: build must not reallocate
 
     def reserve(self, count: int) -> bool:
-        """Grows the buffers to hold ``count`` points (x1.5 at least); True if they were reallocated."""
+        """Grows the buffers to hold ``count`` points (`grown_capacity`); True if they were reallocated."""
         if count <= self.capacity:
             return False
-        self._allocate(max(int(count), int(self.capacity * 1.5) + 1))
+        self._allocate(grown_capacity(count, self.capacity))
         return True
 
     def run(self, points, reflectivity, offset_s, count: int) -> PreprocessResult:
@@ -132,33 +153,29 @@ class Preprocessor:
         if n == 0:
             self.removed.zero_()
             empty = [head(a, 0) for a in (self.points_out, self.refl_out, self.offset_out)]
-            return PreprocessResult(*empty, 0, None, 0, dict.fromkeys(_REASONS, 0))
+            return PreprocessResult(*empty, 0, None, 0, dict.fromkeys(REMOVED_REASONS, 0))
         self.point_count.fill_(n)
-        self.launch(points, reflectivity, offset_s, self.point_count, n)
+        self.enqueue(points, reflectivity, offset_s, self.point_count, dim=n)
         kept = int(self.kept.numpy()[0])
-        removed = dict(zip(_REASONS, (int(v) for v in self.removed.numpy())))
+        removed = dict(zip(REMOVED_REASONS, (int(v) for v in self.removed.numpy())))
         plane, inliers = ground_from_state(self.ground.numpy())
         out = [head(a, kept) for a in (self.points_out, self.refl_out, self.offset_out)]
         return PreprocessResult(*out, kept, plane, inliers, removed)
 
-    def enqueue(self, points, reflectivity, offset_s, count):
-        """`launch` over the whole capacity with the count on the device: no host read, one CUDA
-        graph for every frame size up to the capacity (call `reserve` first)."""
-        self.launch(points, reflectivity, offset_s, count, self.capacity)
-
-    def launch(self, points, reflectivity, offset_s, count, dim: int):
-        """Enqueues the whole stage with no host read and no allocation.
-
-        Kept points land in ``points_out``/``refl_out``/``offset_out`` (their number in ``kept``),
-        the removed counts in ``removed`` and the plane in ``ground`` (all device arrays).
+    def enqueue(self, points, reflectivity, offset_s, count, *, dim: int | None = None) -> PreprocessOutputs:
+        """Enqueues the whole stage with no host read and no allocation (call `reserve` first).
 
         Args:
             points, reflectivity, offset_s: ``wp.array`` vec3 / float32 / float32, at least ``count`` rows.
             count: ``wp.array(int32)`` [1], the frame's point count on the device.
-            dim: threads per point launch, count <= dim <= capacity (the capacity for a graph that
-                serves every frame size; the host count for the plain path).
+            dim: threads per point launch, count <= dim <= capacity; None = the capacity (one CUDA
+                graph serves every frame size up to it).
+
+        Returns:
+            `PreprocessOutputs`: views of this stage's buffers, capacity-long, valid until its next run.
         """
         wp, k, dev, cfg = self.wp, self.kernels, self.device, self.config
+        dim = self.capacity if dim is None else int(dim)
         keep, spare = self.keep, self.keep2
         self.removed.zero_()
         wp.launch(k.mark_valid_points, dim=dim,
@@ -183,6 +200,7 @@ class Preprocessor:
         wp.launch(k.compact_points, dim=dim, inputs=[keep, self.slot, points, reflectivity, offset_s, count],
                   outputs=[self.points_out, self.refl_out, self.offset_out, self.kept], device=dev)
         wp.launch(k.advance_frame_counter, dim=1, inputs=[count], outputs=[self.frame], device=dev)
+        return PreprocessOutputs(self.points_out, self.refl_out, self.offset_out, self.kept, self.removed, self.ground)
 
     def _fit_ground(self, pts, keep, count, dim: int):
         """RANSAC on the device: hypotheses, scores, best pick, two refits; the plane stays in ``ground``."""
@@ -214,10 +232,11 @@ class Preprocessor:
 
 
 def ground_from_state(state: np.ndarray):
-    """((normal [3] float64, d) or None, inliers) from the float64 [8] ground state read back."""
-    if state[4] == 0.0:
+    """((normal [3] float64, d) or None, inliers) from the float64 [GROUND_WIDTH] ground state read back."""
+    if state[kernels.GROUND_VALID] == 0.0:
         return None, 0
-    return (np.array(state[:3], dtype=np.float64), float(state[3])), int(state[5])
+    normal = np.array(state[kernels.GROUND_NX : kernels.GROUND_NX + 3], dtype=np.float64)
+    return (normal, float(state[kernels.GROUND_D])), int(state[kernels.GROUND_INLIERS])
 
 
 def _validate(cfg: PreprocessConfig):

@@ -11,10 +11,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from liswarm.capacity import grown_capacity
 from liswarm.device import init_warp, resolve_device
 from liswarm.errors import InputError
+from liswarm.kernels import reduce as kernels
 
-__all__ = ["ClusterReducer", "ClusterTable", "table_from_rows"]
+__all__ = ["ClusterReducer", "ClusterRows", "ClusterTable", "table_from_rows"]
 
 
 @dataclass
@@ -60,18 +62,26 @@ class ClusterTable:
         return cls(np.zeros(0, np.int32), f(3), f(3), f(3), f(), f(), f(3, 3), f(), f(), f(), f(), 0)
 
 
+@dataclass(frozen=True)
+class ClusterRows:
+    """What `ClusterReducer.enqueue` leaves on the device: ``rows`` (``wp.array2d(float64)``
+    [capacity, ROW_WIDTH], packed as kernels/reduce.py ROW_* says) and ``cluster_count``
+    (``wp.array(int32)`` [1], the rows of this frame; rows past the capacity were skipped)."""
+
+    rows: object
+    cluster_count: object
+
+
 class ClusterReducer:
     """Counts, centroids, bounds, reflectivity, covariance and times per cluster, with atomics.
 
     Args:
-        capacity: clusters the buffers hold before they grow (x1.5 or to the need).
+        capacity: clusters the buffers hold before they grow (`liswarm.capacity.grown_capacity`).
         device: Warp device; None = Warp's default.
     """
 
     def __init__(self, *, capacity: int = 4096, device=None):
         self.wp = init_warp()
-        from liswarm.kernels import reduce as kernels
-
         self.kernels = kernels
         self.device = resolve_device(device)
         self.capacity = 0
@@ -108,10 +118,10 @@ class ClusterReducer:
         self.rows = z((capacity, self.kernels.ROW_WIDTH), wp.float64)
 
     def reserve(self, cluster_count: int) -> bool:
-        """Grows the buffers to hold ``cluster_count`` clusters (x1.5 at least); True if reallocated."""
+        """Grows the buffers to hold ``cluster_count`` clusters (`grown_capacity`); True if reallocated."""
         if cluster_count <= self.capacity:
             return False
-        self._allocate(max(int(cluster_count), int(self.capacity * 1.5) + 1))
+        self._allocate(grown_capacity(cluster_count, self.capacity))
         return True
 
     def run(self, points, reflectivity, offset_s, labels, count: int, cluster_count: int) -> ClusterTable:
@@ -134,19 +144,14 @@ class ClusterReducer:
         self.reserve(cluster_count)
         self.point_count.fill_(count)
         self.cluster_count.fill_(cluster_count)
-        self.launch(points, reflectivity, offset_s, labels, self.point_count, self.cluster_count, count)
+        self.enqueue(points, reflectivity, offset_s, labels, self.point_count, self.cluster_count, dim=count)
         return self.table(cluster_count)
 
-    def enqueue(self, points, reflectivity, offset_s, labels, count, cluster_count, *, dim: int):
-        """`launch` with both counts on the device: no host read, one CUDA graph for every frame.
+    def enqueue(self, points, reflectivity, offset_s, labels, count, cluster_count, *, dim: int) -> ClusterRows:
+        """Enqueues the reductions with both counts on the device: no host read, no allocation.
 
         Clusters past the capacity are skipped (the caller compares ``cluster_count`` with
         ``capacity`` after the work, grows and enqueues again: never truncated silently).
-        """
-        self.launch(points, reflectivity, offset_s, labels, count, cluster_count, dim)
-
-    def launch(self, points, reflectivity, offset_s, labels, count, cluster_count, dim: int):
-        """Enqueues the reductions with no host read and no allocation.
 
         Args:
             points, reflectivity, offset_s, labels: ``wp.array`` vec3 / float32 / float32 / int32.
@@ -172,6 +177,7 @@ class ClusterReducer:
                      self.rows],
             device=dev,
         )
+        return ClusterRows(self.rows, cluster_count)
 
     def table(self, cluster_count: int) -> ClusterTable:
         """The `ClusterTable` of the last launch's first ``cluster_count`` rows (<= capacity):
@@ -193,12 +199,14 @@ class ClusterReducer:
 
 
 def table_from_rows(rows: np.ndarray, device_arrays: dict | None = None) -> ClusterTable:
-    """A `ClusterTable` from packed float64 rows [C, 25] (layout: kernels/reduce.py ROW_WIDTH)."""
-    f = lambda lo, hi: rows[:, lo:hi].astype(np.float32)  # noqa: E731 - exact: the values are float32
+    """A `ClusterTable` from packed float64 rows [C, ROW_WIDTH] (layout: kernels/reduce.py ROW_*)."""
+    col = lambda first, width=1: rows[:, first : first + width].astype(np.float32)  # noqa: E731 - exact: float32 values
+    one = lambda column: rows[:, column].astype(np.float32)  # noqa: E731
     return ClusterTable(
-        count=rows[:, 0].astype(np.int32), centroid=f(1, 4), bbox_min=f(4, 7), bbox_max=f(7, 10),
-        reflectivity_mean=rows[:, 10].astype(np.float32), reflectivity_max=rows[:, 11].astype(np.float32),
-        covariance=f(12, 21).reshape(-1, 3, 3), range_m=rows[:, 21].astype(np.float32),
-        offset_first_s=rows[:, 22].astype(np.float32), offset_last_s=rows[:, 23].astype(np.float32),
-        offset_mean_s=rows[:, 24].astype(np.float32), cluster_count=len(rows), device_arrays=device_arrays or {},
+        count=rows[:, kernels.ROW_COUNT].astype(np.int32), centroid=col(kernels.ROW_CENTROID, 3),
+        bbox_min=col(kernels.ROW_BBOX_MIN, 3), bbox_max=col(kernels.ROW_BBOX_MAX, 3),
+        reflectivity_mean=one(kernels.ROW_REFLECTIVITY_MEAN), reflectivity_max=one(kernels.ROW_REFLECTIVITY_MAX),
+        covariance=col(kernels.ROW_COVARIANCE, 9).reshape(-1, 3, 3), range_m=one(kernels.ROW_RANGE),
+        offset_first_s=one(kernels.ROW_OFFSET_FIRST), offset_last_s=one(kernels.ROW_OFFSET_LAST),
+        offset_mean_s=one(kernels.ROW_OFFSET_MEAN), cluster_count=len(rows), device_arrays=device_arrays or {},
     )
