@@ -24,14 +24,15 @@ STAGES = ("preprocess", "downsample", "cluster", "reduce", "accumulate", "classi
 class FrameResult:
     """What one frame produced: detections (one row per cluster), live tracks and new fault events.
 
-    The tracks come as the tracker's arrays (``track_arrays``, `Tracker.step`); ``tracks``, the
-    same as `Track` objects, is built on first use (thousands of objects cost more than tracking).
+    The tracks come as the tracker's arrays (``track_frame``, a `liswarm.tracking.TrackFrame`);
+    ``tracks``, the same as `Track` objects, is built on first use (thousands of objects cost more
+    than tracking).
     """
 
     index: int
     time_s: float
     detections: object  # liswarm.tracking.Detections
-    track_arrays: dict
+    track_frame: object  # liswarm.tracking.TrackFrame
     faults: list
     timings_ms: dict = field(default_factory=dict)
     points_in: int = 0
@@ -42,7 +43,7 @@ class FrameResult:
         """The live tracks as a `liswarm.tracking.TrackList`."""
         from liswarm.tracking import TrackList
 
-        return TrackList.from_arrays(self.track_arrays)
+        return TrackList.from_frame(self.track_frame)
 
 
 class SwarmPipeline:
@@ -126,19 +127,19 @@ class SwarmPipeline:
             score=np.asarray(scores, np.float64)[keep],
             cluster=np.arange(clusters.cluster_count)[keep],
         )
-        track_arrays = self.tracker.step(detections, frame.time_s, frame=frame.index)
+        track_frame = self.tracker.step(detections, frame.time_s, frame=frame.index)
         timings["track"] = (time.perf_counter() - t0) * 1e3
 
         # 8. fault events: fall, drift, freeze, vanish, split
         t0 = time.perf_counter()
-        events = self.fault_detector.update(track_arrays, frame.time_s)
+        events = self.fault_detector.update(track_frame, frame.time_s)
         timings["faults"] = (time.perf_counter() - t0) * 1e3
 
         return FrameResult(
             index=frame.index,
             time_s=frame.time_s,
             detections=detections,
-            track_arrays=track_arrays,
+            track_frame=track_frame,
             faults=events,
             timings_ms=timings,
             points_in=frame.point_count,

@@ -46,13 +46,10 @@ def _stage_stats(samples: dict[str, list[float]]) -> dict:
     }
 
 
-def _reported_tracks(arrays: dict) -> dict:
-    """The rows of a frame's track arrays (`Tracker.step`) that go to tracks.csv: confirmed
-    tracks, hit this frame or coasting ("lost")."""
-    if not arrays:
-        return {}
-    keep = np.isin(arrays["state"], ("confirmed", "lost"))
-    return {name: column[keep] for name, column in arrays.items()}
+def _reported_tracks(tracks):
+    """The rows of a frame's `TrackFrame` that go to tracks.csv: confirmed tracks, hit this frame
+    or coasting ("lost")."""
+    return tracks.reported()
 
 
 def run_pipeline(
@@ -113,14 +110,14 @@ def run_pipeline(
                     points=d.points, label=d.label, score=d.score,
                 )
             # the tracker's arrays as they are: no per-track objects on the way to the CSV
-            shown = _reported_tracks(result.track_arrays)
-            if shown and len(shown["track_id"]):
-                pos, vel, ids = shown["position"], shown["velocity"], shown["track_id"]
-                labels = shown["label"].astype(object)
+            shown = _reported_tracks(result.track_frame)
+            if len(shown):
+                pos, vel, ids = shown.position, shown.velocity, shown.track_id
+                labels = shown.label_names.astype(object)
                 trk_csv.append(
                     time_s=result.time_s, frame=index, track_id=ids,
                     x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2],
-                    label=labels, score=shown["score"], points=shown["points"],
+                    label=labels, score=shown.score, points=shown.points,
                 )
                 hyp_rows.append(np.column_stack([np.full(len(ids), index), ids, pos]))
                 hyp_labels.append(labels)

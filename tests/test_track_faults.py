@@ -271,7 +271,7 @@ def test_reference_lookup_equals_a_search_of_every_row(clean_show):
             det = Detections.from_arrays(det.position[keep], time_s=det.time_s[keep])
         arrays = tracker.step(det, t)
         detector.update(arrays, t)
-        rows = detector._known_rows[np.searchsorted(detector._known_ids, arrays["track_id"])]
+        rows = detector._known_rows[np.searchsorted(detector._known_ids, arrays.track_id)]
         for window in (1.0, 3.0):
             ht = detector._hist_t[rows]
             gap = np.abs(np.where(np.isnan(ht), np.inf, ht) - (t - window))
@@ -289,6 +289,6 @@ def test_reference_lookup_equals_a_search_of_every_row(clean_show):
 
 def test_a_frame_listing_a_track_twice_is_an_input_error():
     arrays = Tracker().step(Detections.from_arrays(np.array([[0.0, 100.0, 20.0]]), time_s=0.0), 0.0)
-    twice = {k: np.concatenate([v, v]) for k, v in arrays.items()}
+    twice = arrays.select(np.r_[0, 0])
     with pytest.raises(InputError, match="track_id twice"):
         FaultDetector().update(twice, 0.0)

@@ -32,7 +32,7 @@ def test_swarm_prior_is_a_kalman_velocity_update():
     new = [tr for tr in out if tr.track_id == new_id][0]
     # the median was taken over the anchors' velocities as they stood before this frame
     prev = tracker._history[-2]
-    v_nb = np.median(prev["velocity"][prev["track_id"] != new_id], axis=0)
+    v_nb = np.median(prev.velocity[prev.track_id != new_id], axis=0)
     gain = cfg.birth_speed_mps**2 / (cfg.birth_speed_mps**2 + cfg.swarm_velocity_noise_mps**2)
     np.testing.assert_allclose(new.velocity, gain * v_nb, atol=1e-9)
     assert np.linalg.norm(v_nb) > 0.5  # the anchors really move
@@ -129,7 +129,7 @@ def test_vanish_miss_probability_keeps_sparse_gaps_quiet_but_finds_a_vanish():
         out = tracker.step(det, t)
     truth = show.truth[35]
     drone = truth["position"][list(truth["id"]).index(12)]
-    own = out["track_id"][np.argmin(np.linalg.norm(out["position"] - drone, axis=1))]
+    own = out.track_id[np.argmin(np.linalg.norm(out.position - drone, axis=1))]
     assert [e.track_id for e in found] == [own]
     # rate before the gap ~0.3: (1 - 0.3)^n < 1e-4 needs about 26 missed frames
     assert 4.0 + 1.0 <= found[0].time_s <= 4.0 + 4.0
@@ -289,7 +289,7 @@ def test_cascade_refresh_gives_stale_tracks_this_frames_neighbour_velocities():
     t = 1.0
     speed2 = np.array([2.0, 0.5, 0.0])  # the swarm speeds up this frame
     out = tracker.step(Detections.from_arrays(anchors + speed * 0.9 + speed2 * 0.1, time_s=t), t)
-    after = np.median(out["velocity"][[i for i in range(4) if i != s_idx]], axis=0)
+    after = np.median(out.velocity[[i for i in range(4) if i != s_idx]], axis=0)
     x1, P1 = _velocity_update(x0, P0, before, 0.8)  # the frame-start prior
     x2, _ = _velocity_update(x1, P1, after, 0.8)  # and the refresh after round 1
     assert tracker._t[s_idx] == t0  # the stale track stayed unseen

@@ -2,6 +2,8 @@
 
 from liswarm.tracking.detections import Detections
 from liswarm.tracking.faults import FaultDetector, FaultEvent
+from liswarm.tracking.track_frame import LABEL_NAMES, STATE_NAMES, TrackFrame
 from liswarm.tracking.tracker import Track, TrackList, Tracker
 
-__all__ = ["Detections", "FaultDetector", "FaultEvent", "Track", "TrackList", "Tracker"]
+__all__ = ["LABEL_NAMES", "STATE_NAMES", "Detections", "FaultDetector", "FaultEvent", "Track", "TrackFrame",
+           "TrackList", "Tracker"]

@@ -58,7 +58,7 @@ from liswarm.config import FaultConfig
 from liswarm.errors import InputError
 from liswarm.tracking.fault_events import FAULT_KINDS, FaultEvent, _RUN, quiet_nan_warnings
 from liswarm.tracking.plan_faults import PlanSlots
-from liswarm.tracking.tracker import query_workers
+from liswarm.tracking.tracker import TrackList, query_workers
 
 __all__ = ["FAULT_KINDS", "FaultDetector", "FaultEvent"]
 
@@ -521,11 +521,17 @@ class FaultDetector:
 
 
 def _as_arrays(tracks) -> dict:
-    if isinstance(tracks, dict):  # Tracker.step's arrays
+    from liswarm.tracking.track_frame import TrackFrame
+
+    if isinstance(tracks, TrackList):
+        tracks = tracks.track_frame if tracks.track_frame is not None else list(tracks)
+    if isinstance(tracks, TrackFrame):
+        return {"track_id": tracks.track_id, "state": tracks.state_names, "position": tracks.position,
+                "velocity": tracks.velocity, "label": tracks.label_names, "hits": tracks.hits,
+                "misses": tracks.misses, "age": tracks.age, "measurement": tracks.measurement,
+                "measurement_time": tracks.measurement_time}
+    if isinstance(tracks, dict):
         return tracks
-    arrays = getattr(tracks, "arrays", None)
-    if arrays:
-        return arrays
     tracks = list(tracks)
     out = {
         "track_id": np.array([tr.track_id for tr in tracks], np.int64),

@@ -6,7 +6,7 @@ over the detections searched within each track's own radius (the gate plus how f
 carries it over the spread of the frame's measurement times), and assignment solves the gated
 graph component by component, the small ones in bulk (liswarm/tracking/assign.py); only the
 rare larger components reach a per-component solver call. `Tracker.step` returns the frame as
-arrays; `Track` objects are built only when asked for (`Tracker.tracks`, `update`).
+a `TrackFrame` of arrays; `Track` objects are built only when asked for (`Tracker.tracks`, `update`).
 """
 
 from __future__ import annotations
@@ -21,10 +21,10 @@ from liswarm.errors import InputError
 from liswarm.tracking.assign import assign_components
 from liswarm.tracking.detections import LABELS, Detections
 from liswarm.tracking.models import get_cost, get_motion_model
+from liswarm.tracking.track_frame import STATE_NAMES, TENTATIVE, TrackFrame
 
-__all__ = ["STATES", "TABLE_COLUMNS", "Track", "TrackList", "Tracker", "query_workers"]
+__all__ = ["TABLE_COLUMNS", "Track", "TrackList", "Tracker", "query_workers"]
 
-STATES = ("tentative", "confirmed", "lost")
 TABLE_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points")
 _NEIGHBOURS = 3  # detections looked up per track before an exact fallback query
 _SWARM_NEIGHBOURS = 16  # nearest confirmed tracks whose velocities form the swarm prior
@@ -64,23 +64,24 @@ class Track:
 
 
 class TrackList(list):
-    """A list of `Track` that also carries the same frame as arrays (``.arrays``) for fast consumers."""
+    """A list of `Track` that also carries the same frame as a `TrackFrame` (``.track_frame``)."""
 
-    arrays: dict
+    track_frame: TrackFrame | None
 
-    def __init__(self, tracks=(), arrays: dict | None = None):
+    def __init__(self, tracks=(), track_frame: TrackFrame | None = None):
         super().__init__(tracks)
-        self.arrays = arrays if arrays is not None else {}
+        self.track_frame = track_frame
 
     @classmethod
-    def from_arrays(cls, arrays: dict) -> TrackList:
-        """The `Track` objects of one frame of `Tracker.step` arrays (positions are row views)."""
-        if not arrays:
-            return cls()
-        columns = [arrays[name].tolist() if arrays[name].ndim == 1 else list(arrays[name]) for name in
-                   ("track_id", "state", "position", "velocity", "label", "score", "points", "hits", "misses", "age",
-                    "measurement")]
-        return cls(map(Track, *columns), arrays)
+    def from_frame(cls, frame: TrackFrame | None) -> TrackList:
+        """The `Track` objects of one `TrackFrame` (positions are row views)."""
+        if frame is None or len(frame) == 0:
+            return cls((), frame)
+        columns = [frame.track_id.tolist(), frame.state_names.tolist(), list(frame.position), list(frame.velocity),
+                   frame.label_names.tolist()] + [getattr(frame, name).tolist() for name in
+                                                  ("score", "points", "hits", "misses", "age")] \
+            + [list(frame.measurement)]
+        return cls(map(Track, *columns), frame)
 
 
 class Tracker:
@@ -125,8 +126,8 @@ class Tracker:
         self._points = np.zeros(0, np.int64)
         self._meas = np.zeros((0, 3))  # this frame's detection of each track (NaN: missed)
         self._meas_t = np.zeros(0)
-        self._history: list[dict] = []
-        self._last: dict = {}  # the last frame's arrays
+        self._history: list[TrackFrame] = []
+        self._last: TrackFrame | None = None  # the last frame
         self._tracks: TrackList | None = TrackList()
 
     # ------------------------------------------------------------------ public
@@ -145,15 +146,14 @@ class Tracker:
     def tracks(self) -> TrackList:
         """The last frame's live tracks as `Track` objects (built on first use after a `step`)."""
         if self._tracks is None:
-            self._tracks = TrackList.from_arrays(self._last)
+            self._tracks = TrackList.from_frame(self._last)
         return self._tracks
 
-    def step(self, detections: Detections, time_s: float, *, frame: int | None = None) -> dict:
+    def step(self, detections: Detections, time_s: float, *, frame: int | None = None) -> TrackFrame:
         """`update` without building `Track` objects (the fast path for thousands of tracks).
 
-        Returns the frame as a dict of arrays, one row per live track: time_s, frame, track_id,
-        state, position [N, 3], velocity [N, 3], label, score, points, hits, misses, age,
-        measurement [N, 3] (NaN: missed), measurement_time. `FaultDetector.update` takes it as is.
+        Returns the frame as a `TrackFrame`, one row per live track; `FaultDetector.update` takes
+        it as is.
         """
         if not isinstance(detections, Detections):
             raise InputError(f"tracker.update: expected Detections, got {type(detections).__name__}")
@@ -194,11 +194,11 @@ class Tracker:
         free = np.ones(len(detections), bool)
         free[det_idx] = False
         self._birth(detections, np.flatnonzero(free))
-        arrays = self._report(time_s)
+        tracks = self._report(time_s)
         if self.keep_history:
-            self._history.append(arrays)
-        self._last, self._tracks = arrays, None
-        return arrays
+            self._history.append(tracks)
+        self._last, self._tracks = tracks, None
+        return tracks
 
     def table(self, *, states: tuple[str, ...] = ("confirmed", "lost"), backfill: bool = True,
               fill_gaps: bool = False) -> dict[str, np.ndarray]:
@@ -213,24 +213,27 @@ class Tracker:
         the truth than the live filter state.
         """
         for state in states:
-            if state not in STATES:
-                raise InputError(f"tracker.table: unknown state {state!r} (valid: {', '.join(STATES)})")
+            if state not in STATE_NAMES:
+                raise InputError(f"tracker.table: unknown state {state!r} (valid: {', '.join(STATE_NAMES)})")
+        codes = [STATE_NAMES.index(state) for state in states]
         real = np.zeros(0, np.int64)
         if backfill:
-            real = np.unique(np.concatenate([a["track_id"][a["state"] != "tentative"] for a in self._history]
+            real = np.unique(np.concatenate([f.track_id[f.state != TENTATIVE] for f in self._history]
                                             or [np.zeros(0, np.int64)]))
         out = {name: [] for name in TABLE_COLUMNS}
-        for arrays in self._history:
-            keep = np.isin(arrays["state"], states)
+        for tracks in self._history:
+            keep = np.isin(tracks.state, codes)
             if backfill:
-                keep |= (arrays["state"] == "tentative") & np.isin(arrays["track_id"], real)
-            for name in TABLE_COLUMNS:
-                if name in ("x", "y", "z"):
-                    out[name].append(arrays["position"][keep, "xyz".index(name)])
-                elif name in ("vx", "vy", "vz"):
-                    out[name].append(arrays["velocity"][keep, "xyz".index(name[1])])
-                else:
-                    out[name].append(arrays[name][keep])
+                keep |= (tracks.state == TENTATIVE) & np.isin(tracks.track_id, real)
+            count = int(keep.sum())
+            out["time_s"].append(np.full(count, tracks.time_s))
+            out["frame"].append(np.full(count, tracks.frame, np.int64))
+            out["label"].append(tracks.label_names[keep])
+            for name in ("track_id", "score", "points"):
+                out[name].append(getattr(tracks, name)[keep])
+            for axis, name in enumerate("xyz"):
+                out[name].append(tracks.position[keep, axis])
+                out["v" + name].append(tracks.velocity[keep, axis])
         empty = {"label": np.zeros(0, "<U7"), "frame": np.zeros(0, np.int64), "track_id": np.zeros(0, np.int64),
                  "points": np.zeros(0, np.int64)}
         table = {name: np.concatenate(parts) if parts else empty.get(name, np.zeros(0)) for name, parts in out.items()}
@@ -440,35 +443,35 @@ class Tracker:
         self._meas = np.concatenate([self._meas, detections.position[free]])
         self._meas_t = np.concatenate([self._meas_t, detections.time_s[free]])
 
-    def _report(self, time_s: float) -> dict:
-        """The live tracks predicted to the frame time, as arrays."""
+    def _report(self, time_s: float) -> TrackFrame:
+        """The live tracks predicted to the frame time."""
         k = self.model.order
         # a detection measured after the frame start is predicted back to it (the mean needs no
         # covariance, so a negative step is fine here)
         x = self.model.propagate(self._x, time_s - self._t)
-        state = np.where(self._confirmed, np.where(self._misses == 0, 1, 2), 0)
+        state = np.where(self._confirmed, np.where(self._misses == 0, 1, 2), 0).astype(np.int8)
         votes = self._votes
         decided = votes[:, :2].sum(axis=1)
         winner = np.where(decided > 0, np.argmax(votes[:, :2], axis=1), 2)
         total = np.where(decided > 0, decided, votes.sum(axis=1))
         share = np.divide(votes[np.arange(len(votes)), winner], total, out=np.zeros(len(votes)), where=total > 0)
         count = len(self._ids)
-        return {
-            "time_s": np.full(count, time_s),
-            "frame": np.full(count, self.frame, np.int64),
-            "track_id": self._ids.copy(),
-            "state": np.asarray(STATES, dtype="<U9")[state],
-            "position": x[:, 0].copy(),
-            "velocity": x[:, 1].copy() if k > 1 else np.zeros((count, 3)),
-            "label": np.asarray(LABELS, dtype="<U7")[winner],
-            "score": share,
-            "points": self._points.copy(),
-            "hits": self._hits.copy(),
-            "misses": self._misses.copy(),
-            "age": self._age.copy(),
-            "measurement": self._meas.copy(),  # the raw detection of this frame (NaN: missed)
-            "measurement_time": self._meas_t.copy(),
-        }
+        return TrackFrame(
+            time_s=time_s,
+            frame=self.frame,
+            track_id=self._ids.copy(),
+            state=state,
+            position=x[:, 0].copy(),
+            velocity=x[:, 1].copy() if k > 1 else np.zeros((count, 3)),
+            label=winner.astype(np.int8),
+            score=share,
+            points=self._points.copy(),
+            hits=self._hits.copy(),
+            misses=self._misses.copy(),
+            age=self._age.copy(),
+            measurement=self._meas.copy(),  # the raw detection of this frame (NaN: missed)
+            measurement_time=self._meas_t.copy(),
+        )
 
 
 def _pairs_within(points: np.ndarray, centres: np.ndarray, radius: np.ndarray):
