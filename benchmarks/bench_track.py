@@ -24,7 +24,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
 from liswarm.config import TrackConfig
-from liswarm.tracking import Detections, FaultDetector, Tracker
+from liswarm.tracking import Detections, MotionFaultDetector, Tracker
 from liswarm.tracking.assign import assign_components
 
 
@@ -51,14 +51,14 @@ def _frames(count: int, frames: int, rng, noise=0.15, miss=0.05):
 def bench_size(count: int, *, frames: int, dense_max: int, rng, warmup: int = 20) -> dict:
     data = _frames(count, warmup + frames, rng)
     tracker = Tracker(TrackConfig(measurement_noise_m=0.15), keep_history=False)
-    detector = FaultDetector()
+    detector = MotionFaultDetector()
     step_ms, step_cpu_ms, update_ms, fault_ms = [], [], [], []
     for k, (t, det) in enumerate(data):
         use_update = k % 2 == 1
         c0, t0 = time.process_time(), time.perf_counter()
         out = tracker.update(det, t) if use_update else tracker.step(det, t)
         t1, c1 = time.perf_counter(), time.process_time()
-        detector.update(out, t)
+        detector.update(out.track_frame if use_update else out)
         t2 = time.perf_counter()
         if k >= warmup:  # after the filters settled (a new track's gate is wide)
             (update_ms if use_update else step_ms).append((t1 - t0) * 1e3)

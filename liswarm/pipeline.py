@@ -60,7 +60,7 @@ class SwarmPipeline:
         from liswarm.recognition import Classifier
         from liswarm.stages.accumulate import Accumulator
         from liswarm.stages.detect import Detector
-        from liswarm.tracking import FaultDetector, Tracker
+        from liswarm.tracking import Tracker, make_fault_detector
 
         self.config = config or Config()
         self.device = resolve_device(device)
@@ -75,7 +75,7 @@ class SwarmPipeline:
 
         self.settled = SettledLabels(self.config.classify, self.accumulator.depth)
         self.tracker = Tracker(self.config.track)
-        self.fault_detector = FaultDetector(self.config.faults, plan=plan)
+        self.fault_detector = make_fault_detector(self.config.faults, plan=plan)
 
     def step(self, frame: Frame) -> FrameResult:
         """Runs every stage on one frame and returns its detections, tracks and fault events."""
@@ -132,7 +132,7 @@ class SwarmPipeline:
 
         # 8. fault events: fall, drift, freeze, vanish, split
         t0 = time.perf_counter()
-        events = self.fault_detector.update(track_frame, frame.time_s)
+        events = self.fault_detector.update(track_frame)
         timings["faults"] = (time.perf_counter() - t0) * 1e3
 
         return FrameResult(

@@ -7,8 +7,9 @@ import pytest
 
 from liswarm.config import FaultConfig, TrackConfig
 from liswarm.errors import InputError
-from liswarm.tracking import Detections, FaultDetector, Tracker
-from liswarm.tracking.synthetic import InjectedFault, make_show
+from liswarm.tracking import Detections, MotionFaultDetector, PlanFaultDetector, Tracker, make_fault_detector
+from synthetic_shows import SyntheticFault, make_show
+from track_frames import track_frame
 
 # 40 drones: 2 s hold, then a ~6 s smoothstep transition (drones up to 3 m/s at t = 5 s, the
 # accelerations of a real formation change), 10 % missed detections, 0.15 m noise
@@ -18,10 +19,10 @@ FAST = 38  # one of the fastest drones of the transition
 
 def _events(show, *, plan=True, config=None):
     tracker = Tracker(TrackConfig(measurement_noise_m=0.15))
-    detector = FaultDetector(config or FaultConfig(), plan=show.plan if plan else None)
+    detector = make_fault_detector(config, plan=show.plan if plan else None)
     events = []
     for t, det in zip(show.times, show.detections):
-        events += detector.update(tracker.update(det, t), t)
+        events += detector.update(tracker.step(det, t))
     return events
 
 
@@ -50,11 +51,11 @@ def test_no_fault_on_a_fault_free_show_with_a_formation_change(clean_show, plan)
 @pytest.mark.parametrize(
     "fault, kinds, latency",
     [
-        (InjectedFault(5.0, FAST, "fall"), {"fall"}, 0.6),
-        (InjectedFault(4.0, FAST, "freeze"), {"freeze"}, 0.7),
-        (InjectedFault(5.0, 7, "drift", rate=1.5, direction=(0.0, 1.0, 0.0)), {"drift"}, 1.0),
-        (InjectedFault(5.0, 12, "propeller"), {"split"}, 0.6),
-        (InjectedFault(5.0, 20, "vanish"), {"vanish"}, 1.0),
+        (SyntheticFault(5.0, FAST, "fall"), {"fall"}, 0.6),
+        (SyntheticFault(4.0, FAST, "freeze"), {"freeze"}, 0.7),
+        (SyntheticFault(5.0, 7, "drift", rate=1.5, direction=(0.0, 1.0, 0.0)), {"drift"}, 1.0),
+        (SyntheticFault(5.0, 12, "propeller"), {"split"}, 0.6),
+        (SyntheticFault(5.0, 20, "vanish"), {"vanish"}, 1.0),
     ],
     ids=["fall", "freeze", "drift", "propeller", "vanish"],
 )
@@ -73,8 +74,8 @@ def test_each_fault_is_reported_once_and_soon_with_a_plan(fault, kinds, latency)
 
 @pytest.mark.parametrize(
     "fault, kinds",
-    [(InjectedFault(5.0, FAST, "fall"), {"fall"}), (InjectedFault(5.0, 12, "propeller"), {"split"}),
-     (InjectedFault(5.0, 20, "vanish"), {"vanish"})],
+    [(SyntheticFault(5.0, FAST, "fall"), {"fall"}), (SyntheticFault(5.0, 12, "propeller"), {"split"}),
+     (SyntheticFault(5.0, 20, "vanish"), {"vanish"})],
     ids=["fall", "propeller", "vanish"],
 )
 def test_fall_split_vanish_without_a_plan(fault, kinds):
@@ -85,7 +86,7 @@ def test_fall_split_vanish_without_a_plan(fault, kinds):
 
 def test_drift_without_plan_in_a_holding_formation():
     # a formation holding (and swaying as one) while one drone leaves it at 1.5 m/s
-    fault = InjectedFault(3.0, 10, "drift", rate=1.5, direction=(1.0, 0.0, 0.0))
+    fault = SyntheticFault(3.0, 10, "drift", rate=1.5, direction=(1.0, 0.0, 0.0))
     kw = {**SHOW, "hold_s": 60.0, "formations": ("wall",)}
     assert _events(make_show(40, **kw), plan=False) == []
     show = make_show(40, faults=[fault], **kw)
@@ -96,11 +97,11 @@ def test_drift_without_plan_in_a_holding_formation():
 def _lone(speeds, rng, dt=0.1):
     """A single drone flying along x with the given speed per frame."""
     x = np.cumsum(np.r_[0.0, np.asarray(speeds[:-1]) * dt])
-    tracker, detector, events = Tracker(TrackConfig(measurement_noise_m=0.05)), FaultDetector(), []
+    tracker, detector, events = Tracker(TrackConfig(measurement_noise_m=0.05)), MotionFaultDetector(), []
     for k, xk in enumerate(x):
         t = k * dt
         det = Detections.from_arrays([[xk, 100.0, 40.0]] + rng.normal(0, 0.05, (1, 3)), time_s=t)
-        events += detector.update(tracker.update(det, t), t)
+        events += detector.update(tracker.step(det, t))
     return events
 
 
@@ -114,29 +115,29 @@ def test_lone_drone_freeze_means_stopped_after_moving(rng):
 
 def test_fall_by_speed_is_one_event_per_track(rng):
     # a steady descent faster than fall_speed_mps from the start (no sudden onset), for many frames
-    tracker, detector, events = Tracker(TrackConfig(measurement_noise_m=0.05)), FaultDetector(), []
+    tracker, detector, events = Tracker(TrackConfig(measurement_noise_m=0.05)), MotionFaultDetector(), []
     for k in range(60):
         t = k * 0.1
         z = 60.0 - t * 6.0
-        events += detector.update(tracker.update(Detections.from_arrays([[0, 80.0, z]], time_s=t), t), t)
+        events += detector.update(tracker.step(Detections.from_arrays([[0, 80.0, z]], time_s=t), t))
     assert [e.kind for e in events] == ["fall"] and "6." in events[0].detail[:20]
 
 
 def test_birds_raise_no_faults(rng):
-    tracker, detector, events = Tracker(TrackConfig(measurement_noise_m=0.05)), FaultDetector(), []
+    tracker, detector, events = Tracker(TrackConfig(measurement_noise_m=0.05)), MotionFaultDetector(), []
     for k in range(60):
         t = k * 0.1
         z = 60.0 - max(0.0, t - 2.0) ** 2 * 5.0  # a diving bird
         det = Detections.from_arrays([[0, 80.0, z]], time_s=t, label="bird", score=0.9)
-        events += detector.update(tracker.update(det, t), t)
+        events += detector.update(tracker.step(det, t))
     assert events == []
 
 
 def test_table_and_plain_track_lists(clean_show):
-    show = make_show(40, faults=[InjectedFault(5.0, FAST, "fall")], **SHOW)
-    tracker, detector = Tracker(TrackConfig(measurement_noise_m=0.15)), FaultDetector(plan=show.plan)
+    show = make_show(40, faults=[SyntheticFault(5.0, FAST, "fall")], **SHOW)
+    tracker, detector = Tracker(TrackConfig(measurement_noise_m=0.15)), PlanFaultDetector(show.plan)
     for t, det in zip(show.times, show.detections):
-        detector.update(list(tracker.update(det, t)), t)  # plain list: read through the Track objects
+        detector.update(track_frame(tracker.update(det, t), t))  # plain Track objects, as a TrackFrame
     table = detector.table()
     assert list(table) == ["time_s", "track_id", "kind", "x", "y", "z", "detail"]
     assert table["kind"].tolist() == ["fall"]
@@ -144,7 +145,9 @@ def test_table_and_plain_track_lists(clean_show):
 
 def test_bad_plan_raises_input_error():
     with pytest.raises(InputError, match="plan"):
-        FaultDetector(plan=object())
+        make_fault_detector(plan=object())
+    with pytest.raises(InputError, match="plan"):
+        PlanFaultDetector(object())
 
 
 # ------------------------------------------------ sparse returns (the show preset), with a plan
@@ -156,9 +159,9 @@ def _sparse_events(show):
     from liswarm.config import load_config
 
     cfg = load_config("show")
-    tracker, detector, events = Tracker(cfg.track), FaultDetector(cfg.faults, plan=show.plan), []
+    tracker, detector, events = Tracker(cfg.track), make_fault_detector(cfg.faults, plan=show.plan), []
     for t, det in zip(show.times, show.detections):
-        events += detector.update(tracker.update(det, t), t)
+        events += detector.update(tracker.step(det, t))
     return events
 
 
@@ -170,10 +173,10 @@ def test_sparse_fault_free_show_raises_nothing(seed):
 @pytest.mark.parametrize(
     "fault, kinds, latency",
     [
-        (InjectedFault(5.0, FAST, "fall"), {"fall"}, 1.0),
-        (InjectedFault(4.0, FAST, "freeze"), {"freeze", "drift"}, 1.5),
-        (InjectedFault(5.0, 7, "drift", rate=1.0, direction=(0.0, 1.0, 0.0)), {"drift"}, 3.0),
-        (InjectedFault(5.0, 12, "propeller"), {"split", "fall", "drift"}, 2.0),
+        (SyntheticFault(5.0, FAST, "fall"), {"fall"}, 1.0),
+        (SyntheticFault(4.0, FAST, "freeze"), {"freeze", "drift"}, 1.5),
+        (SyntheticFault(5.0, 7, "drift", rate=1.0, direction=(0.0, 1.0, 0.0)), {"drift"}, 3.0),
+        (SyntheticFault(5.0, 12, "propeller"), {"split", "fall", "drift"}, 2.0),
     ],
     ids=["fall", "freeze", "drift", "propeller"],
 )
@@ -196,7 +199,7 @@ class _Row:
 
 
 def _frames(rows):
-    """Plain Track lists from (track id, position, hit) rows."""
+    """A plain Track list from (track id, position, hit) rows."""
     from liswarm.tracking import Track
 
     return [Track(int(i), "confirmed", np.asarray(p, float), np.zeros(3), "drone", 1.0, 1, 20, 0 if hit else 1, 20,
@@ -207,11 +210,11 @@ def _row_events(extra):
     """Three drones seen on their slots for 2 s, then the middle one no longer on its slot and
     ``extra(k)`` rows added at frames k >= 20."""
     cfg = FaultConfig(noise_m=0.07, drift_reclaim_m=0.8)
-    detector, events = FaultDetector(cfg, plan=_Row()), []
+    detector, events = PlanFaultDetector.from_config(cfg, plan=_Row()), []
     slots = _Row.slots
     for k in range(40):
         rows = [(0, slots[0], True), (1, slots[1], k < 20), (2, slots[2], True)] + (extra(k) if k >= 20 else [])
-        events += detector.update(_frames(rows), 0.1 * k)
+        events += detector.update(track_frame(_frames(rows), 0.1 * k))
     return events
 
 
@@ -234,7 +237,7 @@ def test_something_hovering_below_the_show_is_no_fall_and_no_part():
 
 
 def test_vanish_frames_zero_turns_vanish_off():
-    fault = InjectedFault(5.0, 20, "vanish")
+    fault = SyntheticFault(5.0, 20, "vanish")
     show = make_show(40, faults=[fault], **SHOW)
     assert any(e.kind == "vanish" for e in _events(show))
     assert _events(show, config=FaultConfig(vanish_frames=0)) == []
@@ -263,24 +266,25 @@ def test_match_faults_reports_late_faults_where_the_drone_is_then():
 def test_reference_lookup_equals_a_search_of_every_row(clean_show):
     """The one-column lookup of the state `window` seconds ago equals searching each track's own
     history, with tracks born and deleted along the way (10 % missed detections)."""
-    tracker, detector = Tracker(TrackConfig(measurement_noise_m=0.15)), FaultDetector()
+    tracker, detector = Tracker(TrackConfig(measurement_noise_m=0.15)), MotionFaultDetector()
+    history = detector.history
     checked = young = 0
     for frame, (t, det) in enumerate(zip(clean_show.times, clean_show.detections)):
         if 30 <= frame < 50:  # half the swarm unseen for 2 s: its tracks die and are born again
             keep = det.position[:, 0] > np.median(det.position[:, 0])
             det = Detections.from_arrays(det.position[keep], time_s=det.time_s[keep])
-        arrays = tracker.step(det, t)
-        detector.update(arrays, t)
-        rows = detector._known_rows[np.searchsorted(detector._known_ids, arrays.track_id)]
+        tracks = tracker.step(det, t)
+        detector.update(tracks)
+        rows = np.array([history.row_of(i) for i in tracks.track_id], np.int64)
         for window in (1.0, 3.0):
-            ht = detector._hist_t[rows]
+            ht = history.ring.t[rows]
             gap = np.abs(np.where(np.isnan(ht), np.inf, ht) - (t - window))
             col = np.argmin(gap, axis=1)
             n = np.arange(len(rows))
-            ok = (gap[n, col] <= 0.25 * window) & (ht[n, col] - detector._born_t[rows] >= 1.0)
-            p, v, when = detector._reference(rows, t, window)
-            np.testing.assert_array_equal(p, np.where(ok[:, None], detector._hist_p[rows, col], np.nan))
-            np.testing.assert_array_equal(v, np.where(ok[:, None], detector._hist_v[rows, col], np.nan))
+            ok = (gap[n, col] <= 0.25 * window) & (ht[n, col] - history.rows.born_t[rows] >= 1.0)
+            p, v, when = history.reference(rows, t, window, settle_s=1.0)
+            np.testing.assert_array_equal(p, np.where(ok[:, None], history.ring.position[rows, col], np.nan))
+            np.testing.assert_array_equal(v, np.where(ok[:, None], history.ring.velocity[rows, col], np.nan))
             np.testing.assert_array_equal(when, np.where(ok, ht[n, col], np.nan))
             checked += int(ok.sum())
             young += int((~ok).sum())
@@ -291,4 +295,4 @@ def test_a_frame_listing_a_track_twice_is_an_input_error():
     arrays = Tracker().step(Detections.from_arrays(np.array([[0.0, 100.0, 20.0]]), time_s=0.0), 0.0)
     twice = arrays.select(np.r_[0, 0])
     with pytest.raises(InputError, match="track_id twice"):
-        FaultDetector().update(twice, 0.0)
+        MotionFaultDetector().update(twice)

@@ -101,16 +101,18 @@ def test_near_clutter_shape_mismatch():
 
 # ---------------------------------------------------------------- fault knobs for sparse returns
 from liswarm.config import FaultConfig  # noqa: E402
-from liswarm.tracking import FaultDetector, Track  # noqa: E402
-from liswarm.tracking.synthetic import InjectedFault, make_show  # noqa: E402
+from liswarm.tracking import MotionFaultDetector, PlanFaultDetector, Track  # noqa: E402
+from liswarm.tracking.fault_detector import shadowed, unlikely_gap  # noqa: E402
+from synthetic_shows import SyntheticFault, make_show  # noqa: E402
+from track_frames import track_frame  # noqa: E402
 
 
 def _vanish_events(show, config):
     tracker = Tracker(TrackConfig(measurement_noise_m=0.15, max_missed_frames=80, tentative_max_missed=15))
-    detector = FaultDetector(config)
+    detector = MotionFaultDetector.from_config(config)
     events = []
     for t, det in zip(show.times, show.detections):
-        events += detector.update(tracker.update(det, t), t)
+        events += detector.update(tracker.step(det, t))
     return [e for e in events if e.kind == "vanish"]
 
 
@@ -120,7 +122,7 @@ def test_vanish_miss_probability_keeps_sparse_gaps_quiet_but_finds_a_vanish():
     assert len(_vanish_events(quiet, FaultConfig())) > 0  # 8 missed frames are routine at 30 % hits
     sparse = FaultConfig(vanish_miss_probability=1e-4)
     assert _vanish_events(quiet, sparse) == []
-    fault = InjectedFault(4.0, 12, "vanish")
+    fault = SyntheticFault(4.0, 12, "vanish")
     show = make_show(30, faults=[fault], **kw)
     found = _vanish_events(show, sparse)
     # the track that followed drone 12 before it vanished (nearest to it at 3.5 s)
@@ -136,11 +138,10 @@ def test_vanish_miss_probability_keeps_sparse_gaps_quiet_but_finds_a_vanish():
 
 
 def test_unlikely_gap_is_the_geometric_tail():
-    detector = FaultDetector(FaultConfig(vanish_miss_probability=1e-3))
     hits, age, misses = np.array([10, 10, 49, 3]), np.array([60, 70, 50, 130]), np.array([20, 30, 1, 100])
     expected = (1 - hits / (age - misses)) ** misses < 1e-3
     expected[2] = True  # always seen before: any miss is improbable
-    np.testing.assert_array_equal(detector._unlikely_gap(hits, age, misses), expected)
+    np.testing.assert_array_equal(unlikely_gap(hits, age, misses, 1e-3), expected)
 
 
 class _TwoSlots:
@@ -162,33 +163,32 @@ def _frame(ids, pos, *, misses=None, hits=20, age=20):
 @pytest.mark.parametrize("reclaim", [0.0, 0.5])
 def test_drift_reclaim_takes_a_hop_onto_a_neighbour_slot_for_an_identity_change(reclaim):
     cfg = FaultConfig(drift_m=1.5, drift_reclaim_m=reclaim)
-    detector = FaultDetector(cfg, plan=_TwoSlots())
+    detector = PlanFaultDetector.from_config(cfg, plan=_TwoSlots())
     slots = _TwoSlots.slots
     events = []
     for k in range(20):  # both drones on their slots
-        events += detector.update(_frame([0, 1], slots), 0.1 * k)
+        events += detector.update(track_frame(_frame([0, 1], slots), 0.1 * k))
     for k in range(20, 40):  # track 1 gone, track 0 now follows drone 1 (a hop)
-        events += detector.update(_frame([0], slots[1:] + [0.05, 0, 0]), 0.1 * k)
+        events += detector.update(track_frame(_frame([0], slots[1:] + [0.05, 0, 0]), 0.1 * k))
     drifts = [e for e in events if e.kind == "drift"]
     assert (len(drifts) == 1) if reclaim == 0 else drifts == []
 
 
 def test_drift_reclaim_still_reports_a_drift_into_open_sky():
-    detector = FaultDetector(FaultConfig(drift_m=1.5, drift_reclaim_m=0.5), plan=_TwoSlots())
+    detector = PlanFaultDetector(_TwoSlots(), drift_m=1.5, drift_reclaim_m=0.5)
     slots = _TwoSlots.slots
     events = []
     for k in range(60):
         off = max(0.0, 0.1 * k - 2.0) * 1.0  # leaves its slot upwards at 1 m/s from t = 2 s
-        events += detector.update(_frame([0, 1], [slots[0] + [0, 0, off], slots[1]]), 0.1 * k)
+        events += detector.update(track_frame(_frame([0, 1], [slots[0] + [0, 0, off], slots[1]]), 0.1 * k))
     drifts = [e for e in events if e.kind == "drift"]
     assert len(drifts) == 1 and drifts[0].track_id == 0 and drifts[0].time_s <= 2.0 + 1.7
 
 
 def test_shadowed_matches_point_to_ray_geometry(rng):
-    detector = FaultDetector(FaultConfig(vanish_shadow_m=0.8))
     lost = rng.uniform([150, -10, 30], [200, 10, 50], (20, 3))
     others = np.r_[rng.uniform([100, -10, 30], [220, 10, 50], (300, 3)), lost[:3] * 0.97]  # 3 certain occluders
-    got = detector._shadowed(lost, others)
+    got = shadowed(lost, others, 0.8)
     want = np.zeros(len(lost), bool)
     for i, p in enumerate(lost):  # brute force: cross-product distance to the ray, nearer than p
         u = p / np.linalg.norm(p)
@@ -198,7 +198,7 @@ def test_shadowed_matches_point_to_ray_geometry(rng):
                 want[i] = True
     np.testing.assert_array_equal(got, want)
     assert want[:3].all() and not want.all()
-    assert not detector._shadowed(lost, np.zeros((0, 3))).any()
+    assert not shadowed(lost, np.zeros((0, 3)), 0.8).any()
 
 
 def _lsa_round(rows, cols, cost, threshold):

@@ -15,7 +15,7 @@ from liswarm.tracking import Detections, Tracker
 from liswarm.tracking.assign import assign_components, assign_dense
 from liswarm.tracking.tracker import _pairs_within
 from liswarm.tracking.models import get_cost, get_motion_model
-from liswarm.tracking.synthetic import make_show
+from synthetic_shows import make_show
 
 
 def _run(frames, config=None, dt=0.1):

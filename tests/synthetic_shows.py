@@ -1,4 +1,4 @@
-"""Synthetic drone-show trajectories with known truth, for tracker tests and benchmarks.
+"""Synthetic drone-show trajectories with known truth, for the tracker and fault tests.
 
 Centroid-level only (no point clouds): each frame gives every visible drone's position plus
 Gaussian noise, with random missed detections and optional injected faults. The full ray-cast
@@ -13,15 +13,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from liswarm.constants import G
 from liswarm.tracking.detections import Detections
 
-__all__ = ["InjectedFault", "SyntheticPlan", "SyntheticShow", "make_show"]
-
-G = 9.81
+__all__ = ["SyntheticFault", "SyntheticPlan", "SyntheticShow", "make_show"]
 
 
 @dataclass(frozen=True)
-class InjectedFault:
+class SyntheticFault:
     """A fault put into the synthetic show: ``kind`` on drone ``drone`` from ``time_s`` on."""
 
     time_s: float
