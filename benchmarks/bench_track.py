@@ -23,7 +23,6 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
-from liswarm.config import TrackConfig
 from liswarm.tracking import Detections, MotionFaultDetector, Tracker
 from liswarm.tracking.assign import assign_components
 
@@ -50,7 +49,7 @@ def _frames(count: int, frames: int, rng, noise=0.15, miss=0.05):
 
 def bench_size(count: int, *, frames: int, dense_max: int, rng, warmup: int = 20) -> dict:
     data = _frames(count, warmup + frames, rng)
-    tracker = Tracker(TrackConfig(measurement_noise_m=0.15), keep_history=False)
+    tracker = Tracker(measurement_noise_m=0.15, keep_history=False)
     detector = MotionFaultDetector()
     step_ms, step_cpu_ms, update_ms, fault_ms = [], [], [], []
     for k, (t, det) in enumerate(data):

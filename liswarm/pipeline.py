@@ -74,7 +74,7 @@ class SwarmPipeline:
         from liswarm.recognition.settled import SettledLabels
 
         self.settled = SettledLabels(self.config.classify, self.accumulator.depth)
-        self.tracker = Tracker(self.config.track)
+        self.tracker = Tracker.from_config(self.config.track)
         self.fault_detector = make_fault_detector(self.config.faults, plan=plan)
 
     def step(self, frame: Frame) -> FrameResult:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from liswarm.config import FaultConfig, TrackConfig
+from liswarm.constants import G
 from liswarm.errors import InputError
 from liswarm.tracking import Detections, MotionFaultDetector, PlanFaultDetector, Tracker, make_fault_detector
 from synthetic_shows import SyntheticFault, make_show
@@ -18,7 +19,7 @@ FAST = 38  # one of the fastest drones of the transition
 
 
 def _events(show, *, plan=True, config=None):
-    tracker = Tracker(TrackConfig(measurement_noise_m=0.15))
+    tracker = Tracker.from_config(TrackConfig(measurement_noise_m=0.15))
     detector = make_fault_detector(config, plan=show.plan if plan else None)
     events = []
     for t, det in zip(show.times, show.detections):
@@ -97,7 +98,7 @@ def test_drift_without_plan_in_a_holding_formation():
 def _lone(speeds, rng, dt=0.1):
     """A single drone flying along x with the given speed per frame."""
     x = np.cumsum(np.r_[0.0, np.asarray(speeds[:-1]) * dt])
-    tracker, detector, events = Tracker(TrackConfig(measurement_noise_m=0.05)), MotionFaultDetector(), []
+    tracker, detector, events = Tracker.from_config(TrackConfig(measurement_noise_m=0.05)), MotionFaultDetector(), []
     for k, xk in enumerate(x):
         t = k * dt
         det = Detections.from_arrays([[xk, 100.0, 40.0]] + rng.normal(0, 0.05, (1, 3)), time_s=t)
@@ -115,7 +116,7 @@ def test_lone_drone_freeze_means_stopped_after_moving(rng):
 
 def test_fall_by_speed_is_one_event_per_track(rng):
     # a steady descent faster than fall_speed_mps from the start (no sudden onset), for many frames
-    tracker, detector, events = Tracker(TrackConfig(measurement_noise_m=0.05)), MotionFaultDetector(), []
+    tracker, detector, events = Tracker.from_config(TrackConfig(measurement_noise_m=0.05)), MotionFaultDetector(), []
     for k in range(60):
         t = k * 0.1
         z = 60.0 - t * 6.0
@@ -124,7 +125,7 @@ def test_fall_by_speed_is_one_event_per_track(rng):
 
 
 def test_birds_raise_no_faults(rng):
-    tracker, detector, events = Tracker(TrackConfig(measurement_noise_m=0.05)), MotionFaultDetector(), []
+    tracker, detector, events = Tracker.from_config(TrackConfig(measurement_noise_m=0.05)), MotionFaultDetector(), []
     for k in range(60):
         t = k * 0.1
         z = 60.0 - max(0.0, t - 2.0) ** 2 * 5.0  # a diving bird
@@ -135,7 +136,7 @@ def test_birds_raise_no_faults(rng):
 
 def test_table_and_plain_track_lists(clean_show):
     show = make_show(40, faults=[SyntheticFault(5.0, FAST, "fall")], **SHOW)
-    tracker, detector = Tracker(TrackConfig(measurement_noise_m=0.15)), PlanFaultDetector(show.plan)
+    tracker, detector = Tracker.from_config(TrackConfig(measurement_noise_m=0.15)), PlanFaultDetector(show.plan)
     for t, det in zip(show.times, show.detections):
         detector.update(track_frame(tracker.update(det, t), t))  # plain Track objects, as a TrackFrame
     table = detector.table()
@@ -159,7 +160,7 @@ def _sparse_events(show):
     from liswarm.config import load_config
 
     cfg = load_config("show")
-    tracker, detector, events = Tracker(cfg.track), make_fault_detector(cfg.faults, plan=show.plan), []
+    tracker, detector, events = Tracker.from_config(cfg.track), make_fault_detector(cfg.faults, plan=show.plan), []
     for t, det in zip(show.times, show.detections):
         events += detector.update(tracker.step(det, t))
     return events
@@ -223,7 +224,7 @@ def test_a_fall_seen_only_in_new_tracks_is_reported_for_its_drone():
     # a new track (100 + k), as a drone falling at g outruns its own
     def falling(k):
         dt = 0.1 * k - 1.95
-        return [(100 + k, _Row.slots[1] - [0.0, 0.0, 0.5 * 9.81 * dt * dt], True)] if k % 3 == 0 else []
+        return [(100 + k, _Row.slots[1] - [0.0, 0.0, 0.5 * G * dt * dt], True)] if k % 3 == 0 else []
 
     events = _row_events(falling)
     assert [e.kind for e in events] == ["fall"] and "plan drone 1" in events[0].detail
@@ -266,7 +267,7 @@ def test_match_faults_reports_late_faults_where_the_drone_is_then():
 def test_reference_lookup_equals_a_search_of_every_row(clean_show):
     """The one-column lookup of the state `window` seconds ago equals searching each track's own
     history, with tracks born and deleted along the way (10 % missed detections)."""
-    tracker, detector = Tracker(TrackConfig(measurement_noise_m=0.15)), MotionFaultDetector()
+    tracker, detector = Tracker.from_config(TrackConfig(measurement_noise_m=0.15)), MotionFaultDetector()
     history = detector.history
     checked = young = 0
     for frame, (t, det) in enumerate(zip(clean_show.times, clean_show.detections)):

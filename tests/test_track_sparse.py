@@ -17,7 +17,7 @@ def test_swarm_prior_is_a_kalman_velocity_update():
     """A new track beside confirmed ones takes their median velocity, weighted like a Kalman gain."""
     cfg = TrackConfig(swarm_radius_m=5.0, swarm_velocity_noise_mps=0.8, birth_speed_mps=2.0, swarm_min_neighbours=2,
                       measurement_noise_m=0.05)
-    tracker = Tracker(cfg)
+    tracker = Tracker.from_config(cfg)
     anchors = np.array([[0.0, 0, 30], [2.0, 0, 30], [0.0, 2, 30]])
     speeds = np.array([[1.0, 0, 0], [1.5, 0.5, 0], [2.5, -0.5, 0.2]])
     for k in range(8):
@@ -37,7 +37,7 @@ def test_swarm_prior_is_a_kalman_velocity_update():
     np.testing.assert_allclose(new.velocity, gain * v_nb, atol=1e-9)
     assert np.linalg.norm(v_nb) > 0.5  # the anchors really move
     # off by default: the same run without the prior leaves the newcomer at rest
-    plain = Tracker(TrackConfig(birth_speed_mps=2.0, measurement_noise_m=0.05))
+    plain = Tracker.from_config(TrackConfig(birth_speed_mps=2.0, measurement_noise_m=0.05))
     for k in range(8):
         plain.update(Detections.from_arrays(anchors + speeds * 0.1 * k, time_s=0.1 * k), 0.1 * k)
     plain.update(Detections.from_arrays(np.r_[anchors + speeds * 0.8, lone], time_s=0.8), 0.8)
@@ -47,7 +47,7 @@ def test_swarm_prior_is_a_kalman_velocity_update():
 
 def test_swarm_prior_needs_enough_neighbours():
     cfg = TrackConfig(swarm_radius_m=3.0, swarm_min_neighbours=2, birth_speed_mps=2.0)
-    tracker = Tracker(cfg)
+    tracker = Tracker.from_config(cfg)
     for k in range(8):  # one moving anchor far away from the newcomer
         tracker.update(Detections.from_arrays([[0.3 * k, 0, 30]], time_s=0.1 * k), 0.1 * k)
     tracker.update(Detections.from_arrays([[2.4, 0, 30], [0.0, 10.0, 30]], time_s=0.8), 0.8)
@@ -56,7 +56,7 @@ def test_swarm_prior_needs_enough_neighbours():
 
 
 def test_fill_gaps_table_interpolates_between_detections():
-    tracker = Tracker(TrackConfig(max_missed_frames=20, measurement_noise_m=0.05))
+    tracker = Tracker.from_config(TrackConfig(max_missed_frames=20, measurement_noise_m=0.05))
     seen = [k for k in range(30) if k < 6 or 12 <= k < 20]
     for k in range(30):
         t = 0.1 * k
@@ -108,7 +108,7 @@ from track_frames import track_frame  # noqa: E402
 
 
 def _vanish_events(show, config):
-    tracker = Tracker(TrackConfig(measurement_noise_m=0.15, max_missed_frames=80, tentative_max_missed=15))
+    tracker = Tracker.from_config(TrackConfig(measurement_noise_m=0.15, max_missed_frames=80, tentative_max_missed=15))
     detector = MotionFaultDetector.from_config(config)
     events = []
     for t, det in zip(show.times, show.detections):
@@ -126,7 +126,7 @@ def test_vanish_miss_probability_keeps_sparse_gaps_quiet_but_finds_a_vanish():
     show = make_show(30, faults=[fault], **kw)
     found = _vanish_events(show, sparse)
     # the track that followed drone 12 before it vanished (nearest to it at 3.5 s)
-    tracker = Tracker(TrackConfig(measurement_noise_m=0.15, max_missed_frames=80, tentative_max_missed=15))
+    tracker = Tracker.from_config(TrackConfig(measurement_noise_m=0.15, max_missed_frames=80, tentative_max_missed=15))
     for t, det in zip(show.times[:36], show.detections[:36]):
         out = tracker.step(det, t)
     truth = show.truth[35]
@@ -215,7 +215,7 @@ def _lsa_round(rows, cols, cost, threshold):
 
 
 def test_cascade_assignment_is_two_optimal_rounds(rng):
-    tracker = Tracker(TrackConfig(cascade_frames=3))
+    tracker = Tracker.from_config(TrackConfig(cascade_frames=3))
     n_tracks, n_dets = 40, 35
     tracker._ids = np.arange(n_tracks)
     tracker._misses = rng.integers(0, 7, n_tracks)
@@ -239,7 +239,7 @@ def test_cascade_assignment_is_two_optimal_rounds(rng):
                                 dict(cascade_frames=-1), dict(new_track_cost=-2.0)])
 def test_bad_sparse_settings_raise_input_error(kw):
     with pytest.raises(InputError):
-        Tracker(TrackConfig(**kw))
+        Tracker.from_config(TrackConfig(**kw))
 
 
 @pytest.mark.parametrize("speed, ratio", [(0.0, 0.25), (0.5, 0.5), (3.0, 1.0)])
@@ -247,7 +247,7 @@ def test_calm_swarm_scales_process_noise(speed, ratio):
     """Process noise of a track = process_noise * clip(|neighbours' velocity| / calm speed, floor, 1)."""
     cfg = TrackConfig(swarm_radius_m=6.0, swarm_calm_speed_mps=1.0, swarm_calm_noise_ratio=0.25, measurement_noise_m=0.01,
                       process_noise=2.0)
-    tracker = Tracker(cfg)
+    tracker = Tracker.from_config(cfg)
     anchors = np.array([[0.0, 0, 30], [2.0, 0, 30], [0.0, 2, 30], [2.0, 2, 30]])
     for k in range(12):
         t = 0.1 * k
@@ -260,9 +260,9 @@ def test_calm_swarm_scales_process_noise(speed, ratio):
 
 
 def test_new_track_cost_sets_the_pair_threshold():
-    assert Tracker(TrackConfig(new_track_cost=12.5))._pair_threshold() == 12.5
+    assert Tracker.from_config(TrackConfig(new_track_cost=12.5))._pair_threshold() == 12.5
     cfg = TrackConfig()
-    assert Tracker(cfg)._pair_threshold() == pytest.approx(cfg.gate_sigma**2 + 3 * np.log(2 * cfg.measurement_noise_m**2))
+    assert Tracker.from_config(cfg)._pair_threshold() == pytest.approx(cfg.gate_sigma**2 + 3 * np.log(2 * cfg.measurement_noise_m**2))
 
 
 def _velocity_update(x, P, v, noise):
@@ -275,7 +275,7 @@ def _velocity_update(x, P, v, noise):
 def test_cascade_refresh_gives_stale_tracks_this_frames_neighbour_velocities():
     cfg = TrackConfig(swarm_radius_m=5.0, swarm_velocity_noise_mps=0.8, swarm_fresh_frames=1, cascade_frames=2,
                       cascade_refresh=True, measurement_noise_m=0.05, gate_m=1.0)
-    tracker = Tracker(cfg)
+    tracker = Tracker.from_config(cfg)
     anchors = np.array([[0.0, 0, 30], [2.0, 0, 30], [0.0, 2, 30]])
     stale = np.array([[1.0, 1.0, 30.0]])
     speed = np.array([1.0, 0.5, 0.0])

@@ -20,7 +20,7 @@ from synthetic_shows import make_show
 
 def _run(frames, config=None, dt=0.1):
     """frames: list of position arrays [n, 3] (measured at the frame start). Returns tracker, outputs."""
-    tracker = Tracker(config or TrackConfig())
+    tracker = Tracker.from_config(config)
     outs = [tracker.update(Detections.from_arrays(p, time_s=k * dt), k * dt) for k, p in enumerate(frames)]
     return tracker, outs
 
@@ -43,7 +43,7 @@ def test_constant_velocity_filter_matches_textbook_kalman(rng):
     truth0 = rng.uniform(-20, 20, (4, 3)) * [1, 1, 0] + [0, 0, 50]
     vel = rng.uniform(-3, 3, (4, 3))
     times = np.cumsum(rng.uniform(0.05, 0.15, 12))
-    tracker = Tracker(cfg)
+    tracker = Tracker.from_config(cfg)
     meas = []
     for t in times:
         z = truth0 + vel * t + rng.normal(0, 0.2, (4, 3))
@@ -211,7 +211,7 @@ def test_two_drones_30cm_apart_at_50m_stay_two_tracks(rng):
 
 def test_show_with_misses_scores_against_motmetrics():
     show = make_show(60, seconds=12, miss_rate=0.1, noise_m=0.15, hold_s=2, seed=4)
-    tracker = Tracker(TrackConfig(measurement_noise_m=0.15))
+    tracker = Tracker.from_config(TrackConfig(measurement_noise_m=0.15))
     for t, det in zip(show.times, show.detections):
         tracker.update(det, t)
     m = score_tracks(show.truth_table(), tracker.table(), max_distance_m=1.0, hota=False)
@@ -221,7 +221,7 @@ def test_show_with_misses_scores_against_motmetrics():
 
 def test_measurement_time_and_frame_time_differ():
     # measured 60 ms after the frame start; the report must be the position at the frame start
-    tracker = Tracker(TrackConfig(measurement_noise_m=0.01))
+    tracker = Tracker.from_config(TrackConfig(measurement_noise_m=0.01))
     for k in range(30):
         t = k * 0.1
         tracker.update(Detections.from_arrays([[5.0 * (t + 0.06), 0, 30]], time_s=t + 0.06), t)
@@ -254,11 +254,11 @@ def test_table_columns_and_backfill(rng):
 
 def test_bad_names_and_inputs_raise_input_error():
     with pytest.raises(InputError, match="constant_velocity"):
-        Tracker(TrackConfig(motion_model="kalman9000"))
+        Tracker.from_config(TrackConfig(motion_model="kalman9000"))
     with pytest.raises(InputError, match="mahalanobis"):
-        Tracker(TrackConfig(cost="iou"))
+        Tracker.from_config(TrackConfig(cost="iou"))
     with pytest.raises(InputError, match="gate_m"):
-        Tracker(TrackConfig(gate_m=0.0))
+        Tracker.from_config(TrackConfig(gate_m=0.0))
     with pytest.raises(InputError, match="label"):
         Detections.from_arrays([[0, 0, 0]], label="plane")
     with pytest.raises(InputError, match="time_s"):

@@ -37,7 +37,7 @@ def match_faults(injected, detected, *, window_s: float = 0.5, radius_m: float =
 
     Args:
         injected: events with ``time_s, kind, x, y, z`` (objects or mappings; liswarm.sim's
-            FaultEvent or rows of its faults.csv).
+            InjectedFault or rows of its faults.csv).
         detected: events with ``time_s, kind, x, y, z, track_id`` (`liswarm.tracking.FaultEvent`).
         window_s: latest report after the fault start [s].
         radius_m: largest distance between the fault and the report [m].

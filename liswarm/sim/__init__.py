@@ -26,7 +26,7 @@ Also here: `simulate_targets` (single objects on straight lines, for training da
 from __future__ import annotations
 
 from liswarm.sim.config import FAULT_KINDS, FORMATIONS, ScenarioConfig, SensorConfig, TargetSpec
-from liswarm.sim.faults import FaultEvent
+from liswarm.sim.faults import InjectedFault
 from liswarm.sim.show import ShowPlan
 from liswarm.sim.simulation import Simulation, simulate, simulate_targets
 from liswarm.sim.recording import write_recording
@@ -34,7 +34,7 @@ from liswarm.sim.recording import write_recording
 __all__ = [
     "FAULT_KINDS",
     "FORMATIONS",
-    "FaultEvent",
+    "InjectedFault",
     "ScenarioConfig",
     "SensorConfig",
     "ShowPlan",

@@ -10,7 +10,7 @@ Each fault starts at its time on one drone and changes that drone's motion from 
 - ``propeller``: a rotor tears off; the drone goes on with three rotors, sinking slowly and
   wobbling, and the rotor (its own object, kind ``debris``) falls with air drag.
 
-`FaultEvent` is the ground-truth row written to faults.csv.
+`InjectedFault` is the ground-truth row written to faults.csv.
 """
 
 from __future__ import annotations
@@ -20,14 +20,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["FaultEvent", "FaultMotion", "plan_faults"]
+from liswarm.constants import G
 
-G = 9.81  # [m/s²]
+__all__ = ["FaultMotion", "InjectedFault", "plan_faults"]
 DEBRIS_TERMINAL_MPS = 5.0  # a light rotor reaches this falling speed quickly
 
 
 @dataclass(frozen=True)
-class FaultEvent:
+class InjectedFault:
     """One injected fault (ground truth).
 
     Attributes:
@@ -62,7 +62,7 @@ class FaultMotion:
     debris_id: int = -1
     debris_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # rotor offset from the drone [m]
 
-    def event(self) -> FaultEvent:
+    def event(self) -> InjectedFault:
         x, y, z = (float(v) for v in self.start_pos)
         detail = {
             "fall": f"drops from {z:.1f} m to the ground at {self.ground_z:.1f} m",
@@ -70,7 +70,7 @@ class FaultMotion:
             "freeze": "holds its position while the plan moves on",
             "propeller": f"a rotor (debris object {self.debris_id}) falls away",
         }[self.kind]
-        return FaultEvent(float(self.time_s), int(self.drone), self.kind, x, y, z, detail)
+        return InjectedFault(float(self.time_s), int(self.drone), self.kind, x, y, z, detail)
 
 
 def _drop(start, vel, dt, ground_z, *, drag_terminal=None):

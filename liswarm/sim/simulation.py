@@ -39,7 +39,7 @@ class Simulation:
         frame_count: frames in the scenario.
         frame_period_s: time between frame starts [s].
         plan: ShowPlan of the drones, or None.
-        faults: FaultEvent list, by time.
+        faults: InjectedFault list, by time.
         clutter: ClutterScene or None.
     """
 

@@ -11,6 +11,7 @@ a `TrackFrame` of arrays; `Track` objects are built only when asked for (`Tracke
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +30,7 @@ TABLE_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz",
 _NEIGHBOURS = 3  # detections looked up per track before an exact fallback query
 _SWARM_NEIGHBOURS = 16  # nearest confirmed tracks whose velocities form the swarm prior
 _PARALLEL_QUERIES = 4096  # k-d tree queries of at least this many points use every core
+_SETTINGS = frozenset(f.name for f in dataclasses.fields(TrackConfig))
 
 
 @dataclass(slots=True)
@@ -88,27 +90,23 @@ class Tracker:
     """Tracks detections over frames.
 
     Args:
-        config: tracker settings (`liswarm.config.TrackConfig`).
         keep_history: record every frame's rows for `table()` (turn off for endless streams).
+        **settings: any `liswarm.config.TrackConfig` field by name (the rest keep their
+            defaults), e.g. ``Tracker(measurement_noise_m=0.05)``; `from_config` takes a whole
+            `TrackConfig`.
+
+    Attributes:
+        config: the effective settings (`TrackConfig`).
     """
 
-    def __init__(self, config: TrackConfig | None = None, *, keep_history: bool = True):
-        self.config = config = config if config is not None else TrackConfig()
+    def __init__(self, *, keep_history: bool = True, **settings):
+        unknown = sorted(set(settings) - _SETTINGS)
+        if unknown:
+            raise InputError(f"track.{unknown[0]}: unknown setting (valid: {', '.join(sorted(_SETTINGS))})")
+        self.config = config = TrackConfig(**settings)
         self.model = get_motion_model(config.motion_model)
         self.cost = get_cost(config.cost)
-        for name in ("gate_m", "measurement_noise_m", "gate_sigma"):
-            if not getattr(config, name) > 0:
-                raise InputError(f"track.{name}: must be > 0, got {getattr(config, name)!r}")
-        if config.confirm_hits < 1 or config.max_missed_frames < 0 or config.tentative_max_missed < 0:
-            raise InputError("track: confirm_hits must be >= 1 and max_missed_frames, tentative_max_missed >= 0")
-        if config.swarm_radius_m > 0 and not (config.swarm_velocity_noise_mps > 0 and config.swarm_min_neighbours >= 1
-                                              and config.swarm_fresh_frames >= 0):
-            raise InputError("track: swarm_velocity_noise_mps must be > 0, swarm_min_neighbours >= 1, "
-                             "swarm_fresh_frames >= 0")
-        if not 0 < config.swarm_calm_noise_ratio <= 1:
-            raise InputError(f"track.swarm_calm_noise_ratio: must be in (0, 1], got {config.swarm_calm_noise_ratio!r}")
-        if config.cascade_frames < 0 or config.new_track_cost < 0:
-            raise InputError("track: cascade_frames and new_track_cost must be >= 0")
+        _check(config)
         self.keep_history = keep_history
         self.frame = -1
         self._next_id = 0
@@ -129,6 +127,12 @@ class Tracker:
         self._history: list[TrackFrame] = []
         self._last: TrackFrame | None = None  # the last frame
         self._tracks: TrackList | None = TrackList()
+
+    @classmethod
+    def from_config(cls, config: TrackConfig | None = None, *, keep_history: bool = True) -> Tracker:
+        """A tracker with the settings of ``config`` (default: `TrackConfig()`)."""
+        settings = dataclasses.asdict(config) if config is not None else {}
+        return cls(keep_history=keep_history, **settings)
 
     # ------------------------------------------------------------------ public
     def update(self, detections: Detections, time_s: float, *, frame: int | None = None) -> TrackList:
@@ -472,6 +476,23 @@ class Tracker:
             measurement=self._meas.copy(),  # the raw detection of this frame (NaN: missed)
             measurement_time=self._meas_t.copy(),
         )
+
+
+def _check(config: TrackConfig) -> None:
+    """One-line errors for settings the tracker cannot run with."""
+    for name in ("gate_m", "measurement_noise_m", "gate_sigma"):
+        if not getattr(config, name) > 0:
+            raise InputError(f"track.{name}: must be > 0, got {getattr(config, name)!r}")
+    if config.confirm_hits < 1 or config.max_missed_frames < 0 or config.tentative_max_missed < 0:
+        raise InputError("track: confirm_hits must be >= 1 and max_missed_frames, tentative_max_missed >= 0")
+    if config.swarm_radius_m > 0 and not (config.swarm_velocity_noise_mps > 0 and config.swarm_min_neighbours >= 1
+                                          and config.swarm_fresh_frames >= 0):
+        raise InputError("track: swarm_velocity_noise_mps must be > 0, swarm_min_neighbours >= 1, "
+                         "swarm_fresh_frames >= 0")
+    if not 0 < config.swarm_calm_noise_ratio <= 1:
+        raise InputError(f"track.swarm_calm_noise_ratio: must be in (0, 1], got {config.swarm_calm_noise_ratio!r}")
+    if config.cascade_frames < 0 or config.new_track_cost < 0:
+        raise InputError("track: cascade_frames and new_track_cost must be >= 0")
 
 
 def _pairs_within(points: np.ndarray, centres: np.ndarray, radius: np.ndarray):
