@@ -245,8 +245,8 @@ def test_bad_sparse_settings_raise_input_error(kw):
 @pytest.mark.parametrize("speed, ratio", [(0.0, 0.25), (0.5, 0.5), (3.0, 1.0)])
 def test_calm_swarm_scales_process_noise(speed, ratio):
     """Process noise of a track = process_noise * clip(|neighbours' velocity| / calm speed, floor, 1)."""
-    cfg = TrackConfig(swarm_radius_m=6.0, swarm_calm_speed_mps=1.0, swarm_calm_noise_ratio=0.25, measurement_noise_m=0.01,
-                      process_noise=2.0)
+    cfg = TrackConfig(swarm_radius_m=6.0, swarm_calm_speed_mps=1.0, swarm_calm_noise_ratio=0.25,
+                      measurement_noise_m=0.01, process_noise=2.0)
     tracker = Tracker.from_config(cfg)
     anchors = np.array([[0.0, 0, 30], [2.0, 0, 30], [0.0, 2, 30], [2.0, 2, 30]])
     for k in range(12):
@@ -262,7 +262,8 @@ def test_calm_swarm_scales_process_noise(speed, ratio):
 def test_new_track_cost_sets_the_pair_threshold():
     assert Tracker.from_config(TrackConfig(new_track_cost=12.5))._pair_threshold() == 12.5
     cfg = TrackConfig()
-    assert Tracker.from_config(cfg)._pair_threshold() == pytest.approx(cfg.gate_sigma**2 + 3 * np.log(2 * cfg.measurement_noise_m**2))
+    expected = cfg.gate_sigma**2 + 3 * np.log(2 * cfg.measurement_noise_m**2)
+    assert Tracker.from_config(cfg)._pair_threshold() == pytest.approx(expected)
 
 
 def _velocity_update(x, P, v, noise):

@@ -13,8 +13,8 @@ def track_frame(tracks, time_s: float, frame: int = 0) -> TrackFrame:
     tracks = list(tracks)
     hit = np.array([tr.misses == 0 for tr in tracks], bool)
     position = np.array([tr.position for tr in tracks], np.float64).reshape(-1, 3)
-    measured = [tr.measurement if tr.measurement is not None else (tr.position if tr.misses == 0 else np.full(3, np.nan))
-                for tr in tracks]
+    measured = [tr.measurement if tr.measurement is not None
+                else (tr.position if tr.misses == 0 else np.full(3, np.nan)) for tr in tracks]
     return TrackFrame(
         time_s=float(time_s), frame=int(frame),
         track_id=np.array([tr.track_id for tr in tracks], np.int64),

@@ -55,8 +55,6 @@ def match_faults(injected, detected, *, window_s: float = 0.5, radius_m: float =
         (indices of false alarms); with ``late_s`` also ``late`` (count), ``late_pairs`` and
         ``reported_s`` (per injected fault: latency of its first report, strict or late, or None).
     """
-    from scipy.optimize import linear_sum_assignment
-
     inj = [_row(e, i, "injected") for i, e in enumerate(injected)]
     det = [_row(e, i, "detected") for i, e in enumerate(detected)]
     for row in inj:
@@ -74,38 +72,9 @@ def match_faults(injected, detected, *, window_s: float = 0.5, radius_m: float =
         latency = b["time_s"] - inj[i]["time_s"]
         return b["kind"] in COMPATIBLE[inj[i]["kind"]] and -early_s <= latency <= latest and near(i, b)
 
-    big = 1e9
-    cost = np.full((len(inj), len(det)), big)
-    for i, a in enumerate(inj):
-        for j, b in enumerate(det):
-            if candidate(i, b, window_s):
-                cost[i, j] = abs(b["time_s"] - a["time_s"])
-    pairs = []
-    if cost.size:
-        rows, cols = linear_sum_assignment(cost)
-        pairs = [(int(i), int(j), float(det[j]["time_s"] - inj[i]["time_s"])) for i, j in zip(rows, cols)
-                 if cost[i, j] < big]
-    late_pairs = []
-    if late_s is not None:
-        taken = {j for _, j, _ in pairs}
-        for i in sorted(set(range(len(inj))) - {i for i, _, _ in pairs}):
-            late = [j for j, b in enumerate(det) if j not in taken and candidate(i, b, late_s)]
-            if late:
-                j = min(late, key=lambda j: det[j]["time_s"])
-                taken.add(j)
-                late_pairs.append((i, j, float(det[j]["time_s"] - inj[i]["time_s"])))
-    matched_det = {j for _, j, _ in pairs + late_pairs}
-    matched_tracks = {det[j]["track_id"] for j in matched_det}
-    found = [(inj[i], det[j]) for i, j, _ in pairs + late_pairs]
-
-    def follow_up(b) -> bool:
-        # the same track again (a fall, then a vanish), or near a reported fault soon after its
-        # report (the falling part of a propeller fault, tracked on its own)
-        return b["track_id"] in matched_tracks or any(
-            0.0 <= b["time_s"] - r["time_s"] <= follow_s and np.linalg.norm(b["xyz"] - r["xyz"]) <= 2 * radius_m
-            for _, r in found)
-
-    false = [j for j, b in enumerate(det) if j not in matched_det and not follow_up(b)]
+    pairs = _strict_pairs(inj, det, lambda i, b: candidate(i, b, window_s))
+    late_pairs = [] if late_s is None else _late_pairs(inj, det, pairs, lambda i, b: candidate(i, b, late_s))
+    false = _false_alarms(inj, det, pairs + late_pairs, radius_m=radius_m, follow_s=follow_s)
     by_kind: dict[str, list[int]] = {}
     for i, a in enumerate(inj):
         by_kind.setdefault(a["kind"], [0, 0])[0] += 1
@@ -127,6 +96,52 @@ def match_faults(injected, detected, *, window_s: float = 0.5, radius_m: float =
         out.update(late=len(late_pairs), late_pairs=late_pairs,
                    reported_s=[first.get(i) for i in range(len(inj))])
     return out
+
+
+def _strict_pairs(inj: list[dict], det: list[dict], candidate) -> list[tuple[int, int, float]]:
+    """Optimal one-to-one (injected, detected, latency) pairs among the candidates, by latency."""
+    from scipy.optimize import linear_sum_assignment
+
+    big = 1e9
+    cost = np.full((len(inj), len(det)), big)
+    for i, a in enumerate(inj):
+        for j, b in enumerate(det):
+            if candidate(i, b):
+                cost[i, j] = abs(b["time_s"] - a["time_s"])
+    if not cost.size:
+        return []
+    rows, cols = linear_sum_assignment(cost)
+    return [(int(i), int(j), float(det[j]["time_s"] - inj[i]["time_s"])) for i, j in zip(rows, cols)
+            if cost[i, j] < big]
+
+
+def _late_pairs(inj: list[dict], det: list[dict], pairs: list, candidate) -> list[tuple[int, int, float]]:
+    """Each unmatched injected fault with its first compatible, nearby event not yet taken."""
+    late_pairs = []
+    taken = {j for _, j, _ in pairs}
+    for i in sorted(set(range(len(inj))) - {i for i, _, _ in pairs}):
+        late = [j for j, b in enumerate(det) if j not in taken and candidate(i, b)]
+        if late:
+            j = min(late, key=lambda j: det[j]["time_s"])
+            taken.add(j)
+            late_pairs.append((i, j, float(det[j]["time_s"] - inj[i]["time_s"])))
+    return late_pairs
+
+
+def _false_alarms(inj: list[dict], det: list[dict], matched: list, *, radius_m: float, follow_s: float) -> list[int]:
+    """Detected events neither matched nor a follow-up of a match: the same track again (a fall,
+    then a vanish), or near a reported fault soon after its report (the falling part of a
+    propeller fault, tracked on its own)."""
+    matched_det = {j for _, j, _ in matched}
+    matched_tracks = {det[j]["track_id"] for j in matched_det}
+    found = [(inj[i], det[j]) for i, j, _ in matched]
+
+    def follow_up(b) -> bool:
+        return b["track_id"] in matched_tracks or any(
+            0.0 <= b["time_s"] - r["time_s"] <= follow_s and np.linalg.norm(b["xyz"] - r["xyz"]) <= 2 * radius_m
+            for _, r in found)
+
+    return [j for j, b in enumerate(det) if j not in matched_det and not follow_up(b)]
 
 
 def _row(event, index: int, which: str) -> dict:

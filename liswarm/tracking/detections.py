@@ -119,7 +119,8 @@ class Detections:
         return cls.from_arrays(
             np.array([get("x", 0.0), get("y", 0.0), get("z", 0.0)], dtype=np.float64).T.reshape(-1, 3),
             time_s=np.array(get("time_s", time_s), dtype=np.float64),
-            size=np.array([get("size_x", 0.0), get("size_y", 0.0), get("size_z", 0.0)], dtype=np.float64).T.reshape(-1, 3),
+            size=np.array([get("size_x", 0.0), get("size_y", 0.0), get("size_z", 0.0)],
+                          dtype=np.float64).T.reshape(-1, 3),
             points=np.array(get("points", 1), dtype=np.int64),
             label=np.array(get("label", "drone"), dtype=np.dtype("<U7")),
             score=np.array(get("score", 1.0), dtype=np.float64),

@@ -2,9 +2,10 @@
 
 A fault detector's ``update`` runs once per frame on the tracker's output (a `TrackFrame`) and
 reports each drone's fault once; `make_fault_detector` builds the one that fits: a
-`PlanFaultDetector` with a show plan, a `MotionFaultDetector` without. Far drones return a point only every few frames, so a track coasts most of the time:
-every test decides on detections (a track's ``measurement`` of the frame), never on the filter's
-coasting prediction, and waits for as many detections as the kind needs to be told from noise.
+`PlanFaultDetector` with a show plan, a `MotionFaultDetector` without. Far drones return a
+point only every few frames, so a track coasts most of the time: every test decides on
+detections (a track's ``measurement`` of the frame), never on the filter's coasting prediction,
+and waits for as many detections as the kind needs to be told from noise.
 
 With a show plan (``plan.positions(t) -> [drones, 3]``; liswarm/tracking/plan_faults.py),
 the strongest cue at low point rates:
@@ -32,9 +33,9 @@ the strongest cue at low point rates:
   sensor's image, on every side, were seen meanwhile, something else was seen where it should
   be, and no planned drone stands in front of it (``vanish_frames`` 0: no vanish events).
 
-Without a plan (liswarm/tracking/motion_faults.py), tests read the tracks' own motion (settled tracks with ``settle_hits``
-detections, not tentative, not birds), each condition held for ``sustain_frames`` frames with
-a detection:
+Without a plan (liswarm/tracking/motion_faults.py), tests read the tracks' own motion (settled
+tracks with ``settle_hits`` detections, not tentative, not birds), each condition held for
+``sustain_frames`` frames with a detection:
 
 - fall: sinking faster than ``fall_speed_mps``, or a least-squares fit of the raw detections'
   heights to "steady motion, then accelerating down from an onset in the last ``fall_window_s``"

@@ -304,5 +304,5 @@ class MotionFaultDetector(FaultDetector):
             # a part moves away from where it was born; a neighbour or a duplicate does not
             due[i] = (sep[i] >= cfg.split_min_separation_m) \
                 & (sep[i] - self.state.parent_gap[rows[i]] >= _SPLIT_GROWTH_M)
-        return self._raise("split", tracks, rows, due, t,
-                           lambda i: f"part of track {parent[i]}, {sep[i]:.2f} m away after {t - born_t[rows[i]]:.2f} s")
+        return self._raise("split", tracks, rows, due, t, lambda i: f"part of track {parent[i]}, {sep[i]:.2f} m "
+                           f"away after {t - born_t[rows[i]]:.2f} s")

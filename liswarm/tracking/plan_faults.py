@@ -415,9 +415,10 @@ class PlanFaultDetector(FaultDetector):
         seen = where if where is not None else (tracks.measurement[i] if i >= 0 else None)
         if kind != "vanish" and seen is not None and np.isfinite(seen).all():
             t_seen = float(np.nan_to_num(tracks.measurement_time[i], nan=t)) if where is None else t
+            moving = drift is not None and kind != "freeze"
             self.faulty.append(_Faulty(t_seen, np.asarray(seen, np.float64).copy(), slot,
                                        onset if kind == "fall" else np.nan,
-                                       np.zeros(3) if drift is None or kind == "freeze" else np.asarray(drift, np.float64)))
+                                       np.asarray(drift, np.float64) if moving else np.zeros(3)))
         if i >= 0:
             track_id = int(tracks.track_id[i])
             self.history.reported(kind)[self.history.row_of(track_id)] = True

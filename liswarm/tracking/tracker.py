@@ -189,7 +189,8 @@ class Tracker:
         self._meas[track_idx] = detections.position[det_idx]
         self._meas_t = np.full(len(self._ids), np.nan)
         self._meas_t[track_idx] = det_t[det_idx]
-        np.add.at(self._votes, (track_idx, _label_codes(detections.label[det_idx])), _weights(detections.score[det_idx]))
+        np.add.at(self._votes, (track_idx, _label_codes(detections.label[det_idx])),
+                  _weights(detections.score[det_idx]))
         self._confirmed |= self._hits >= self.config.confirm_hits
         # death: tentative tracks give up fast, confirmed ones coast through gaps
         limit = np.where(self._confirmed, self.config.max_missed_frames, self.config.tentative_max_missed)
