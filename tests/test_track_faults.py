@@ -219,6 +219,19 @@ def _row_events(extra):
     return events
 
 
+def test_a_tied_tracks_run_holds_only_the_detections_since_it_was_last_on_its_slot():
+    # the middle drone leaves its slot for 3 frames, comes back, and leaves again: its fits must
+    # weigh only the new run, not what is left of the old one in its buffer
+    detector, slots = PlanFaultDetector(_Row(), noise_m=0.07), _Row.slots
+    for k in range(27):
+        away = k in (20, 21, 22, 26)
+        rows = [(0, slots[0], True), (1, slots[1] + [0.0, 0.0, 1.0 if away else 0.0], True), (2, slots[2], True)]
+        assert detector.update(track_frame(_frames(rows), 0.1 * k)) == []
+    T, Q = detector._run(detector.history.row_of(1), 2.6)
+    np.testing.assert_allclose(T, [2.6])
+    np.testing.assert_allclose(Q, [slots[1] + [0.0, 0.0, 1.0]])
+
+
 def test_a_fall_seen_only_in_new_tracks_is_reported_for_its_drone():
     # the middle drone falls from t = 1.95 s; each of its detections (every third frame) starts
     # a new track (100 + k), as a drone falling at g outruns its own

@@ -27,14 +27,11 @@ class TrackColumns:
 
     Args:
         **spec: ``name=(fill, shape)``: the fill value of a fresh row (its dtype is the column's)
-            and the trailing shape of each row (``()`` for a scalar); ``name=(fill, shape, False)``
-            for a column that a new track takes over as it is (see `reset`). Each becomes an
-            attribute.
+            and the trailing shape of each row (``()`` for a scalar). Each becomes an attribute.
     """
 
     def __init__(self, **spec):
-        self._spec = {name: (np.asarray(item[0]), tuple(item[1])) for name, item in spec.items()}
-        self._reset = [name for name, item in spec.items() if len(item) < 3 or item[2]]
+        self._spec = {name: (np.asarray(fill), tuple(shape)) for name, (fill, shape) in spec.items()}
         self.capacity = 0
 
     def grow(self, capacity: int) -> None:
@@ -47,10 +44,9 @@ class TrackColumns:
         self.capacity = capacity
 
     def reset(self, rows: np.ndarray) -> None:
-        """Puts ``rows`` back to their fill values (a new track takes them), except the columns
-        declared with ``False``."""
-        for name in self._reset:
-            getattr(self, name)[rows] = self._spec[name][0]
+        """Puts ``rows`` back to their fill values (a new track takes them)."""
+        for name, (fill, _) in self._spec.items():
+            getattr(self, name)[rows] = fill
 
 
 class TrackHistory:

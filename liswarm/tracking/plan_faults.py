@@ -94,9 +94,9 @@ class PlanFaultDetector(FaultDetector):
             cand_n=(np.int64(0), ()),  # … how many detections in a row …
             cand_t=(np.nan, ()),  # … since [s]
             stray=(False, ()),  # seen off every slot while untied
-            run_t=(np.nan, (_RUN,), False),  # detections off every slot since last on its own [s] …
-            run_p=(np.nan, (_RUN, 3), False),  # … [m]
-            run_n=(np.int64(0), ()),
+            run_t=(np.nan, (_RUN,)),  # detections off every slot since last on its own [s] …
+            run_p=(np.nan, (_RUN, 3)),  # … [m] (a ring: the newest _RUN of them) …
+            run_n=(np.int64(0), ()),  # … and how many were written since
         ))
         # the fits read a slot back to two evidence windows (onsets before the oldest evidence)
         self.slots = PlanSlots(plan, horizon_s=2.0 * cfg.evidence_window_s + 1.0)
@@ -248,9 +248,10 @@ class PlanFaultDetector(FaultDetector):
     def _run(self, row: int, t: float):
         """The track's detections off every slot since it was last on its own (within the
         evidence window), by time."""
-        n = int(min(self.ties.run_n[row], _RUN))
-        T, Q = self.ties.run_t[row], self.ties.run_p[row]
-        order = np.argsort(np.where(np.isfinite(T), T, np.inf))[:n]
+        written = int(self.ties.run_n[row])
+        cols = np.arange(written - min(written, _RUN), written) % _RUN  # this run's, oldest first
+        T, Q = self.ties.run_t[row, cols], self.ties.run_p[row, cols]
+        order = np.argsort(T, kind="stable")
         keep = order[T[order] >= t - self.config.evidence_window_s]
         return T[keep], Q[keep]
 
