@@ -49,7 +49,7 @@ class FaultDetector:
 
     Args:
         **settings: any `liswarm.config.FaultConfig` field by name (the rest keep their defaults),
-            e.g. ``FaultDetector(drift_m=2.0)``; `from_config` takes a whole `FaultConfig`.
+            e.g. ``MotionFaultDetector(drift_m=2.0)``; `from_config` takes a whole `FaultConfig`.
 
     Attributes:
         config: the effective settings (`FaultConfig`).
