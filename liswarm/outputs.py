@@ -29,15 +29,6 @@ from liswarm.tables import DETECTION_COLUMNS, FAULT_COLUMNS, TRACK_COLUMNS, TRAJ
 __all__ = ["run_pipeline"]
 
 
-def _reported_tracks(arrays: dict) -> dict:
-    """The rows of a frame's track arrays (`Tracker.step`) that go to tracks.csv: confirmed
-    tracks, hit this frame or coasting ("lost")."""
-    if not arrays:
-        return {}
-    keep = np.isin(arrays["state"], ("confirmed", "lost"))
-    return {name: column[keep] for name, column in arrays.items()}
-
-
 @dataclass
 class _RunRecord:
     """What the frame loop saw: counts, stage times, the reported track rows and fault events."""
@@ -76,14 +67,15 @@ class _RowWriters:
                 points=d.points, label=d.label, score=d.score,
             )
         # the tracker's arrays as they are: no per-track objects on the way to the CSV
-        shown = _reported_tracks(result.track_arrays)
-        if shown and len(shown["track_id"]):
-            pos, vel, ids = shown["position"], shown["velocity"], shown["track_id"]
-            labels = shown["label"].astype(object)
+        # confirmed tracks, hit this frame or coasting ("lost")
+        shown = result.track_frame.reported()
+        if len(shown):
+            pos, vel, ids = shown.position, shown.velocity, shown.track_id
+            labels = shown.label_names.astype(object)
             self.tracks.append(
                 time_s=result.time_s, frame=index, track_id=ids,
                 x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2],
-                label=labels, score=shown["score"], points=shown["points"],
+                label=labels, score=shown.score, points=shown.points,
             )
             record.hyp_rows.append(np.column_stack([np.full(len(ids), index), ids, pos]))
             record.hyp_labels.append(labels)

@@ -17,7 +17,7 @@ def test_swarm_prior_is_a_kalman_velocity_update():
     """A new track beside confirmed ones takes their median velocity, weighted like a Kalman gain."""
     cfg = TrackConfig(swarm_radius_m=5.0, swarm_velocity_noise_mps=0.8, birth_speed_mps=2.0, swarm_min_neighbours=2,
                       measurement_noise_m=0.05)
-    tracker = Tracker(cfg)
+    tracker = Tracker.from_config(cfg)
     anchors = np.array([[0.0, 0, 30], [2.0, 0, 30], [0.0, 2, 30]])
     speeds = np.array([[1.0, 0, 0], [1.5, 0.5, 0], [2.5, -0.5, 0.2]])
     for k in range(8):
@@ -32,12 +32,12 @@ def test_swarm_prior_is_a_kalman_velocity_update():
     new = [tr for tr in out if tr.track_id == new_id][0]
     # the median was taken over the anchors' velocities as they stood before this frame
     prev = tracker._history[-2]
-    v_nb = np.median(prev["velocity"][prev["track_id"] != new_id], axis=0)
+    v_nb = np.median(prev.velocity[prev.track_id != new_id], axis=0)
     gain = cfg.birth_speed_mps**2 / (cfg.birth_speed_mps**2 + cfg.swarm_velocity_noise_mps**2)
     np.testing.assert_allclose(new.velocity, gain * v_nb, atol=1e-9)
     assert np.linalg.norm(v_nb) > 0.5  # the anchors really move
     # off by default: the same run without the prior leaves the newcomer at rest
-    plain = Tracker(TrackConfig(birth_speed_mps=2.0, measurement_noise_m=0.05))
+    plain = Tracker.from_config(TrackConfig(birth_speed_mps=2.0, measurement_noise_m=0.05))
     for k in range(8):
         plain.update(Detections.from_arrays(anchors + speeds * 0.1 * k, time_s=0.1 * k), 0.1 * k)
     plain.update(Detections.from_arrays(np.r_[anchors + speeds * 0.8, lone], time_s=0.8), 0.8)
@@ -47,7 +47,7 @@ def test_swarm_prior_is_a_kalman_velocity_update():
 
 def test_swarm_prior_needs_enough_neighbours():
     cfg = TrackConfig(swarm_radius_m=3.0, swarm_min_neighbours=2, birth_speed_mps=2.0)
-    tracker = Tracker(cfg)
+    tracker = Tracker.from_config(cfg)
     for k in range(8):  # one moving anchor far away from the newcomer
         tracker.update(Detections.from_arrays([[0.3 * k, 0, 30]], time_s=0.1 * k), 0.1 * k)
     tracker.update(Detections.from_arrays([[2.4, 0, 30], [0.0, 10.0, 30]], time_s=0.8), 0.8)
@@ -56,7 +56,7 @@ def test_swarm_prior_needs_enough_neighbours():
 
 
 def test_fill_gaps_table_interpolates_between_detections():
-    tracker = Tracker(TrackConfig(max_missed_frames=20, measurement_noise_m=0.05))
+    tracker = Tracker.from_config(TrackConfig(max_missed_frames=20, measurement_noise_m=0.05))
     seen = [k for k in range(30) if k < 6 or 12 <= k < 20]
     for k in range(30):
         t = 0.1 * k
@@ -101,16 +101,18 @@ def test_near_clutter_shape_mismatch():
 
 # ---------------------------------------------------------------- fault knobs for sparse returns
 from liswarm.config import FaultConfig  # noqa: E402
-from liswarm.tracking import FaultDetector, Track  # noqa: E402
-from liswarm.tracking.synthetic import InjectedFault, make_show  # noqa: E402
+from liswarm.tracking import MotionFaultDetector, PlanFaultDetector, Track  # noqa: E402
+from liswarm.tracking.fault_detector import shadowed, unlikely_gap  # noqa: E402
+from synthetic_shows import SyntheticFault, make_show  # noqa: E402
+from track_frames import track_frame  # noqa: E402
 
 
 def _vanish_events(show, config):
-    tracker = Tracker(TrackConfig(measurement_noise_m=0.15, max_missed_frames=80, tentative_max_missed=15))
-    detector = FaultDetector(config)
+    tracker = Tracker.from_config(TrackConfig(measurement_noise_m=0.15, max_missed_frames=80, tentative_max_missed=15))
+    detector = MotionFaultDetector.from_config(config)
     events = []
     for t, det in zip(show.times, show.detections):
-        events += detector.update(tracker.update(det, t), t)
+        events += detector.update(tracker.step(det, t))
     return [e for e in events if e.kind == "vanish"]
 
 
@@ -120,27 +122,26 @@ def test_vanish_miss_probability_keeps_sparse_gaps_quiet_but_finds_a_vanish():
     assert len(_vanish_events(quiet, FaultConfig())) > 0  # 8 missed frames are routine at 30 % hits
     sparse = FaultConfig(vanish_miss_probability=1e-4)
     assert _vanish_events(quiet, sparse) == []
-    fault = InjectedFault(4.0, 12, "vanish")
+    fault = SyntheticFault(4.0, 12, "vanish")
     show = make_show(30, faults=[fault], **kw)
     found = _vanish_events(show, sparse)
     # the track that followed drone 12 before it vanished (nearest to it at 3.5 s)
-    tracker = Tracker(TrackConfig(measurement_noise_m=0.15, max_missed_frames=80, tentative_max_missed=15))
+    tracker = Tracker.from_config(TrackConfig(measurement_noise_m=0.15, max_missed_frames=80, tentative_max_missed=15))
     for t, det in zip(show.times[:36], show.detections[:36]):
         out = tracker.step(det, t)
     truth = show.truth[35]
     drone = truth["position"][list(truth["id"]).index(12)]
-    own = out["track_id"][np.argmin(np.linalg.norm(out["position"] - drone, axis=1))]
+    own = out.track_id[np.argmin(np.linalg.norm(out.position - drone, axis=1))]
     assert [e.track_id for e in found] == [own]
     # rate before the gap ~0.3: (1 - 0.3)^n < 1e-4 needs about 26 missed frames
     assert 4.0 + 1.0 <= found[0].time_s <= 4.0 + 4.0
 
 
 def test_unlikely_gap_is_the_geometric_tail():
-    detector = FaultDetector(FaultConfig(vanish_miss_probability=1e-3))
     hits, age, misses = np.array([10, 10, 49, 3]), np.array([60, 70, 50, 130]), np.array([20, 30, 1, 100])
     expected = (1 - hits / (age - misses)) ** misses < 1e-3
     expected[2] = True  # always seen before: any miss is improbable
-    np.testing.assert_array_equal(detector._unlikely_gap(hits, age, misses), expected)
+    np.testing.assert_array_equal(unlikely_gap(hits, age, misses, 1e-3), expected)
 
 
 class _TwoSlots:
@@ -162,33 +163,32 @@ def _frame(ids, pos, *, misses=None, hits=20, age=20):
 @pytest.mark.parametrize("reclaim", [0.0, 0.5])
 def test_drift_reclaim_takes_a_hop_onto_a_neighbour_slot_for_an_identity_change(reclaim):
     cfg = FaultConfig(drift_m=1.5, drift_reclaim_m=reclaim)
-    detector = FaultDetector(cfg, plan=_TwoSlots())
+    detector = PlanFaultDetector.from_config(cfg, plan=_TwoSlots())
     slots = _TwoSlots.slots
     events = []
     for k in range(20):  # both drones on their slots
-        events += detector.update(_frame([0, 1], slots), 0.1 * k)
+        events += detector.update(track_frame(_frame([0, 1], slots), 0.1 * k))
     for k in range(20, 40):  # track 1 gone, track 0 now follows drone 1 (a hop)
-        events += detector.update(_frame([0], slots[1:] + [0.05, 0, 0]), 0.1 * k)
+        events += detector.update(track_frame(_frame([0], slots[1:] + [0.05, 0, 0]), 0.1 * k))
     drifts = [e for e in events if e.kind == "drift"]
     assert (len(drifts) == 1) if reclaim == 0 else drifts == []
 
 
 def test_drift_reclaim_still_reports_a_drift_into_open_sky():
-    detector = FaultDetector(FaultConfig(drift_m=1.5, drift_reclaim_m=0.5), plan=_TwoSlots())
+    detector = PlanFaultDetector(_TwoSlots(), drift_m=1.5, drift_reclaim_m=0.5)
     slots = _TwoSlots.slots
     events = []
     for k in range(60):
         off = max(0.0, 0.1 * k - 2.0) * 1.0  # leaves its slot upwards at 1 m/s from t = 2 s
-        events += detector.update(_frame([0, 1], [slots[0] + [0, 0, off], slots[1]]), 0.1 * k)
+        events += detector.update(track_frame(_frame([0, 1], [slots[0] + [0, 0, off], slots[1]]), 0.1 * k))
     drifts = [e for e in events if e.kind == "drift"]
     assert len(drifts) == 1 and drifts[0].track_id == 0 and drifts[0].time_s <= 2.0 + 1.7
 
 
 def test_shadowed_matches_point_to_ray_geometry(rng):
-    detector = FaultDetector(FaultConfig(vanish_shadow_m=0.8))
     lost = rng.uniform([150, -10, 30], [200, 10, 50], (20, 3))
     others = np.r_[rng.uniform([100, -10, 30], [220, 10, 50], (300, 3)), lost[:3] * 0.97]  # 3 certain occluders
-    got = detector._shadowed(lost, others)
+    got = shadowed(lost, others, 0.8)
     want = np.zeros(len(lost), bool)
     for i, p in enumerate(lost):  # brute force: cross-product distance to the ray, nearer than p
         u = p / np.linalg.norm(p)
@@ -198,7 +198,7 @@ def test_shadowed_matches_point_to_ray_geometry(rng):
                 want[i] = True
     np.testing.assert_array_equal(got, want)
     assert want[:3].all() and not want.all()
-    assert not detector._shadowed(lost, np.zeros((0, 3))).any()
+    assert not shadowed(lost, np.zeros((0, 3)), 0.8).any()
 
 
 def _lsa_round(rows, cols, cost, threshold):
@@ -215,7 +215,7 @@ def _lsa_round(rows, cols, cost, threshold):
 
 
 def test_cascade_assignment_is_two_optimal_rounds(rng):
-    tracker = Tracker(TrackConfig(cascade_frames=3))
+    tracker = Tracker.from_config(TrackConfig(cascade_frames=3))
     n_tracks, n_dets = 40, 35
     tracker._ids = np.arange(n_tracks)
     tracker._misses = rng.integers(0, 7, n_tracks)
@@ -239,15 +239,15 @@ def test_cascade_assignment_is_two_optimal_rounds(rng):
                                 dict(cascade_frames=-1), dict(new_track_cost=-2.0)])
 def test_bad_sparse_settings_raise_input_error(kw):
     with pytest.raises(InputError):
-        Tracker(TrackConfig(**kw))
+        Tracker.from_config(TrackConfig(**kw))
 
 
 @pytest.mark.parametrize("speed, ratio", [(0.0, 0.25), (0.5, 0.5), (3.0, 1.0)])
 def test_calm_swarm_scales_process_noise(speed, ratio):
     """Process noise of a track = process_noise * clip(|neighbours' velocity| / calm speed, floor, 1)."""
-    cfg = TrackConfig(swarm_radius_m=6.0, swarm_calm_speed_mps=1.0, swarm_calm_noise_ratio=0.25, measurement_noise_m=0.01,
-                      process_noise=2.0)
-    tracker = Tracker(cfg)
+    cfg = TrackConfig(swarm_radius_m=6.0, swarm_calm_speed_mps=1.0, swarm_calm_noise_ratio=0.25,
+                      measurement_noise_m=0.01, process_noise=2.0)
+    tracker = Tracker.from_config(cfg)
     anchors = np.array([[0.0, 0, 30], [2.0, 0, 30], [0.0, 2, 30], [2.0, 2, 30]])
     for k in range(12):
         t = 0.1 * k
@@ -260,9 +260,10 @@ def test_calm_swarm_scales_process_noise(speed, ratio):
 
 
 def test_new_track_cost_sets_the_pair_threshold():
-    assert Tracker(TrackConfig(new_track_cost=12.5))._pair_threshold() == 12.5
+    assert Tracker.from_config(TrackConfig(new_track_cost=12.5))._pair_threshold() == 12.5
     cfg = TrackConfig()
-    assert Tracker(cfg)._pair_threshold() == pytest.approx(cfg.gate_sigma**2 + 3 * np.log(2 * cfg.measurement_noise_m**2))
+    expected = cfg.gate_sigma**2 + 3 * np.log(2 * cfg.measurement_noise_m**2)
+    assert Tracker.from_config(cfg)._pair_threshold() == pytest.approx(expected)
 
 
 def _velocity_update(x, P, v, noise):
@@ -275,7 +276,7 @@ def _velocity_update(x, P, v, noise):
 def test_cascade_refresh_gives_stale_tracks_this_frames_neighbour_velocities():
     cfg = TrackConfig(swarm_radius_m=5.0, swarm_velocity_noise_mps=0.8, swarm_fresh_frames=1, cascade_frames=2,
                       cascade_refresh=True, measurement_noise_m=0.05, gate_m=1.0)
-    tracker = Tracker(cfg)
+    tracker = Tracker.from_config(cfg)
     anchors = np.array([[0.0, 0, 30], [2.0, 0, 30], [0.0, 2, 30]])
     stale = np.array([[1.0, 1.0, 30.0]])
     speed = np.array([1.0, 0.5, 0.0])
@@ -289,7 +290,7 @@ def test_cascade_refresh_gives_stale_tracks_this_frames_neighbour_velocities():
     t = 1.0
     speed2 = np.array([2.0, 0.5, 0.0])  # the swarm speeds up this frame
     out = tracker.step(Detections.from_arrays(anchors + speed * 0.9 + speed2 * 0.1, time_s=t), t)
-    after = np.median(out["velocity"][[i for i in range(4) if i != s_idx]], axis=0)
+    after = np.median(out.velocity[[i for i in range(4) if i != s_idx]], axis=0)
     x1, P1 = _velocity_update(x0, P0, before, 0.8)  # the frame-start prior
     x2, _ = _velocity_update(x1, P1, after, 0.8)  # and the refresh after round 1
     assert tracker._t[s_idx] == t0  # the stale track stayed unseen
