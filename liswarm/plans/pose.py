@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from liswarm.errors import InputError
+from liswarm.geometry import sensor_rotation
 
 __all__ = ["PoseFit", "SensorPose", "fit_sensor_pose"]
 
@@ -40,13 +41,7 @@ class SensorPose:
 
     def rotation(self) -> np.ndarray:
         """Sensor-to-plan rotation [3, 3]."""
-        cy, sy = math.cos(math.radians(self.yaw)), math.sin(math.radians(self.yaw))
-        cp, sp = math.cos(math.radians(self.pitch)), math.sin(math.radians(self.pitch))
-        cr, sr = math.cos(math.radians(self.roll)), math.sin(math.radians(self.roll))
-        yaw = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-        pitch = np.array([[cp, 0, -sp], [0, 1, 0], [sp, 0, cp]])  # positive pitch lifts +x towards +z
-        roll = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-        return yaw @ pitch @ roll
+        return sensor_rotation(self.yaw, self.pitch, self.roll)
 
     def matrix(self) -> np.ndarray:
         """Sensor-to-plan homogeneous transform [4, 4]."""

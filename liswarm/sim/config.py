@@ -11,6 +11,7 @@ import numpy as np
 from liswarm.checks import number as _number
 from liswarm.checks import numbers
 from liswarm.errors import InputError
+from liswarm.geometry import sensor_rotation
 
 __all__ = ["FAULT_KINDS", "FORMATIONS", "ScenarioConfig", "SensorConfig", "TargetSpec"]
 
@@ -107,13 +108,7 @@ class SensorConfig:
     @property
     def rotation(self) -> np.ndarray:
         """Sensor-to-world rotation [3, 3]: boresight +x, then roll, pitch (up) and yaw."""
-        cy, sy = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
-        cp, sp = math.cos(math.radians(self.pitch_deg)), math.sin(math.radians(self.pitch_deg))
-        cr, sr = math.cos(math.radians(self.roll_deg)), math.sin(math.radians(self.roll_deg))
-        yaw = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-        pitch = np.array([[cp, 0, -sp], [0, 1, 0], [sp, 0, cp]])  # positive pitch lifts +x towards +z
-        roll = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-        return yaw @ pitch @ roll
+        return sensor_rotation(self.yaw_deg, self.pitch_deg, self.roll_deg)
 
 
 @dataclass
