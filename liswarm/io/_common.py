@@ -201,7 +201,7 @@ class Chunk:
     empty_time_s: np.ndarray | None = None
 
 
-def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> Iterator[Frame]:
+def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str, slack_frames: int = 1) -> Iterator[Frame]:
     """Regroups timestamped points into frames of `frame_period_s`.
 
     Frame k covers [k·P, (k+1)·P) in absolute time, so frames of different files and sensors
@@ -215,6 +215,8 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
     (and, for chunks marked `finite`, chunks whose times only step back within a frame) are cut by
     binary search into slices, each chunk on its own (only a frame spanning chunks is copied);
     other chunks get per-point frame numbers and, if needed, one stable sort.
+    `slack_frames` is that tolerance: 1 for files; 0 for a live stream whose packets were put in
+    order before (`liswarm.live.framing`), so a frame is out as soon as a point of the next arrives.
     """
     if not (frame_period_s > 0 and np.isfinite(frame_period_s)):
         raise InputError(f"frame_period_s: must be a positive number, got {frame_period_s}")
@@ -514,7 +516,7 @@ def reframe(chunks: Iterable[Chunk], *, frame_period_s: float, source: str) -> I
         if not his:
             continue
         # one period of slack for out-of-order packages before a bin is closed
-        upto = max(his) - 1
+        upto = max(his) - slack_frames
         if emitted_upto is None or upto > emitted_upto:
             yield from emit(upto)
             emitted_upto = upto
