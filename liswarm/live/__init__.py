@@ -7,18 +7,9 @@ readable recording to such a port. Both are for the CLI to wire (`liswarm run ud
 
 from __future__ import annotations
 
+# imported here, not lazily: a lazy `import liswarm.live.replay` would rebind the package's
+# `replay` to the submodule (the package stays light: numpy, socket and threading only)
+from liswarm.live.receiver import open_udp_source
+from liswarm.live.replay import replay
+
 __all__ = ["open_udp_source", "replay"]
-
-
-def open_udp_source(url: str, **kwargs):
-    """A running receiver on udp://HOST:PORT; see `liswarm.live.receiver.open_udp_source`."""
-    from liswarm.live.receiver import open_udp_source as _open
-
-    return _open(url, **kwargs)
-
-
-def replay(path, url: str, **kwargs):
-    """Plays a recording as Livox packets to udp://HOST:PORT; see `liswarm.live.replay.replay`."""
-    from liswarm.live.replay import replay as _replay
-
-    return _replay(path, url, **kwargs)

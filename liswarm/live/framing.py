@@ -36,7 +36,7 @@ class OrderStats:
 
     packets: int = 0  # point packets released into frames
     duplicates: int = 0
-    reordered: int = 0  # arrived after a later packet, put back in order
+    reordered: int = 0  # arrived after a later packet (RFC 4737's count), put back in order
     late: int = 0  # arrived after their place was released (beyond the reorder window)
     lost: int = 0  # missing by the stream's counters (SDK2) or timestamps (SDK1)
     counter_resets: int = 0

@@ -221,7 +221,7 @@ class PacketDecoder:
             ptype = _V1_TYPES[t]
             step = self._sdk1_spacing(stream[g], pkg_time[g], ptype)
             parts.append(_group(base, rows[g], ptype, ptype.slots, SDK1_HEADER, pkg_time[g], step, stream[g],
-                                heads["timestamp"][g].view(np.int64), np.full(g.size, -1, np.int64), order=g))
+                                heads["timestamp"][g].view(np.int64), np.full(g.size, -1, np.int64), order=rows[g]))
         return parts
 
     def _sdk1_spacing(self, stream: np.ndarray, pkg_time: np.ndarray, ptype: _PointType) -> np.ndarray:
@@ -277,7 +277,7 @@ class PacketDecoder:
                 if d == 0:
                     continue
                 parts.append(_group(base, rows[g], _SDK2_TYPES[t], d, SDK2_HEADER, pkg_time[g], step[g], stream[g],
-                                    stamp[g], seq[g], order=g))
+                                    stamp[g], seq[g], order=rows[g]))
         return parts
 
     def _crc_ok(self, base, rows, size, crc, good, reason) -> np.ndarray:
