@@ -1,10 +1,14 @@
-"""Property-based fuzzing of every binary reader of liswarm.io (hypothesis).
+"""Property-based fuzzing of every binary reader of liswarm.io and the live packet decoder (hypothesis).
 
 For each format a small valid file is made (LVX v1 by the spec writer of tests/test_io_livox.py,
 the rest by liswarm's writers, laspy, plyfile or rosbags), then hypothesis mutates it: random
 truncation, byte flips, and length/offset/count fields overwritten with extreme values. Each
 case must end in success (all frames read) or `liswarm.InputError`; anything else (another
 exception, a hang past --timeout seconds) is a failure. Prints one row per reader and writes JSON.
+The Livox UDP packet decoder (`liswarm.live`, formats sdk1_packets and sdk2_packets) gets a
+stream of valid datagrams of every data type, mutated the same way as one blob and then also
+cut, lengthened, duplicated and swapped datagram by datagram; decoding and framing it must never
+raise at all (a bad datagram is counted and skipped).
 
     python benchmarks/fuzz_io.py --cases 10000 --json out/fuzz_io.json
 """
@@ -202,6 +206,108 @@ def fuzz_one(name: str, seed: Path, fields: list[int], cases: int, timeout: floa
             "seconds": time.perf_counter() - t, "failures": failures}
 
 
+def seed_packets(rng) -> dict[str, tuple[list[bytes], list[int]]]:
+    """format -> (valid datagrams of every data type, blob offsets of their header fields)."""
+    from test_io_livox import random_package_v1
+    from test_live_packets import sdk1_packet, sdk2_body, sdk2_packet
+
+    one, ts = [], 4_000_000_000
+    for dtype in (0, 1, 2, 3, 4, 5, 6, 7, 8, 2, 2):
+        body = struct.pack("<6f", 0, 0, 0, 0, 0, 1) if dtype == 6 else random_package_v1(rng, dtype)[0]
+        one.append(sdk1_packet(dtype, ts, body, ts_type=3 if dtype == 3 else 0))
+        ts += 400_000
+    two = []
+    for i, (dtype, dots) in enumerate([(1, 96), (2, 96), (3, 96), (1, 40), (1, 96), (2, 10)]):
+        two.append(sdk2_packet(dtype, 8_000_000_000 + 400_000 * i, sdk2_body(rng, dtype, dots)[0], dots,
+                               interval=4000, udp=i, frame=1))
+    two.append(struct.pack("<BHHHHBBB12sIQ", 0, 60, 0, 1, 6, 1, 0, 0, b"", 0, 0) + bytes(24))  # IMU
+    out = {}
+    for name, grams, heads in (("sdk1_packets", one, [0, 4, 8, 9, 10, 14]),  # header field offsets
+                               ("sdk2_packets", two, [0, 1, 3, 5, 7, 9, 10, 24, 28])):
+        at = np.cumsum([0] + [len(g) for g in grams[:-1]])
+        out[name] = (grams, [int(a) + h for a in at for h in heads])
+    return out
+
+
+def packet_mutations(count: int, size: int, fields: list[int]):
+    per = st.tuples(st.integers(0, count - 1), st.integers(0, 2100))  # datagram, new length
+    pair = st.tuples(st.integers(0, count - 1), st.integers(0, count - 1))
+    return st.tuples(mutations(size, fields), st.lists(per, max_size=3), st.lists(pair, max_size=3),
+                     st.lists(pair, max_size=2), st.integers(1, 8))
+
+
+def mutate_packets(grams: list[bytes], mut) -> tuple[list[bytes], int]:
+    blob_mut, resize, swaps, dups, per_batch = mut
+    cuts = np.cumsum([len(g) for g in grams])[:-1].tolist()
+    blob = mutate(b"".join(grams), blob_mut)
+    out = [blob[a:b] for a, b in zip([0] + cuts, cuts + [len(blob)])]
+    for i, n in resize:  # cut short, or lengthened with the bytes of the next datagram / zeros
+        out[i] = (out[i] + (out[(i + 1) % len(out)] * 2) + bytes(n))[:n]
+    for i, j in swaps:
+        out[i], out[j] = out[j], out[i]
+    for i, j in dups:
+        out.insert(j, out[i])
+    return out, per_batch
+
+
+def fuzz_packets(name: str, grams: list[bytes], fields: list[int], cases: int, timeout: float,
+                 budget_s: float = float("inf")) -> dict:
+    from liswarm.live.framing import Framer
+    from liswarm.live.packets import SLOT, PacketDecoder
+
+    outcome: Counter = Counter()
+    failures: list[str] = []
+    size = sum(len(g) for g in grams)
+
+    def run(datagrams, per_batch) -> int:
+        dec = PacketDecoder(sdk=None)
+        framer = Framer(frame_period_s=0.001, reorder_s=0.0005)
+        buf = np.zeros((per_batch, SLOT), np.uint8)
+
+        def batches():
+            for a in range(0, len(datagrams), per_batch):
+                part = datagrams[a : a + per_batch]
+                buf[:] = 0xEE  # stale bytes of earlier datagrams must not leak into a short one
+                for i, d in enumerate(part):
+                    d = d[:SLOT]
+                    buf[i, : len(d)] = np.frombuffer(d, np.uint8)
+                yield dec.decode(buf, [min(len(d), SLOT) for d in part])
+                if a == 0:
+                    yield None  # an idle flush between batches
+
+        return sum(f.point_count for f in framer.frames(batches()))
+
+    @settings(max_examples=cases, deadline=None, database=None, derandomize=True,
+              suppress_health_check=list(HealthCheck))
+    @given(packet_mutations(len(grams), size, fields))
+    def case(mut):
+        if time.perf_counter() > stop_at:
+            outcome["skipped"] += 1
+            return
+        datagrams, per_batch = mutate_packets(grams, mut)
+        signal.setitimer(signal.ITIMER_REAL, timeout)
+        try:
+            outcome["points"] += run(datagrams, per_batch)
+            outcome["ok"] += 1
+        except Hang:
+            outcome["hang"] += 1
+            failures.append(f"hang > {timeout}s: {mut!r:.200}")
+        except Exception as err:  # noqa: BLE001 - a packet decoder never raises: bad datagrams are counted
+            outcome["crash"] += 1
+            if len(failures) < 5:
+                failures.append(f"{type(err).__name__}: {err!s:.200} | {mut!r:.200} | "
+                                f"{traceback.format_exc().splitlines()[-3].strip()}")
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+
+    t = time.perf_counter()
+    stop_at = t + budget_s
+    case()
+    return {"format": name, "cases": outcome["ok"] + outcome["hang"] + outcome["crash"], "ok": outcome["ok"],
+            "input_error": 0, "crash": outcome["crash"], "hang": outcome["hang"], "points": outcome["points"],
+            "not_run_over_budget": outcome["skipped"], "seconds": time.perf_counter() - t, "failures": failures}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=10_000)
@@ -215,13 +321,19 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        seeds = seed_files(tmp)
-        names = args.formats.split(",") if args.formats else list(seeds)
+        packet_seeds = seed_packets(np.random.default_rng(11))
+        asked = args.formats.split(",") if args.formats else None
+        seeds = seed_files(tmp) if asked is None or set(asked) - set(packet_seeds) else {}
+        names = asked or list(seeds) + list(packet_seeds)
         work = tmp / "work"
         work.mkdir()
         for name in names:
-            seed, fields = seeds[name]
-            row = fuzz_one(name, seed, fields, args.cases, args.timeout, work, args.budget_s)
+            if name in packet_seeds:
+                grams, fields = packet_seeds[name]
+                row = fuzz_packets(name, grams, fields, args.cases, args.timeout, args.budget_s)
+            else:
+                seed, fields = seeds[name]
+                row = fuzz_one(name, seed, fields, args.cases, args.timeout, work, args.budget_s)
             rows.append(row)
             print(f"{row['format']:<16} cases {row['cases']:>6}  ok {row['ok']:>6}  InputError {row['input_error']:>6}  "
                   f"crash {row['crash']:>4}  hang {row['hang']:>3}  not run {row['not_run_over_budget']:>5}  "

@@ -112,7 +112,7 @@ def test_duplicates_dropped(recording):
 
 
 def test_packet_beyond_the_window_is_late(recording):
-    frames, want = recording
+    frames, _ = recording
     pk = packets_of(frames, 2)
     moved = pk[:50] + pk[51:200] + [pk[50]] + pk[200:]  # 150 packets (60 ms) late: past a 10 ms window
     framer = Framer(frame_period_s=0.1, reorder_s=0.01)
@@ -127,9 +127,7 @@ def test_sensor_stopping_mid_frame_flushes_it(recording):
     pk = packets_of(frames, 2)
     cut = 380  # inside frame 1 (packets 250-499)
     framer = Framer(frame_period_s=0.1)
-    got = []
-    for frame in framer.frames(batches(pk[:cut], idle_after=cut - 1)):
-        got.append(frame)
+    got = list(framer.frames(batches(pk[:cut], idle_after=cut - 1)))
     assert framer.flushes == 1
     assert [f.time_s for f in got] == [want[0].time_s, want[1].time_s]
     assert got[1].point_count == (cut - 250) * 96

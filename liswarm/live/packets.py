@@ -26,10 +26,23 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from liswarm.errors import InputError
-from liswarm.io.livox import _cartesian_rows, _slot_points, _slot_times, _timestamps_s, _to_metres
-from liswarm.io.livox_layout import _PKG_V1, _V1_IMU, _V1_IMU_SIZE, _V1_TYPES, _V2_TYPES, _PointType
+from liswarm.io.livox import (
+    _cartesian_rows,
+    _slot_points,
+    _slot_times,
+    _timestamps_s,
+    _to_metres,
+)
+from liswarm.io.livox_layout import (
+    _PKG_V1,
+    _V1_IMU,
+    _V1_IMU_SIZE,
+    _V1_TYPES,
+    _V2_TYPES,
+    _PointType,
+)
 
-__all__ = ["SLOT", "DecodedBatch", "PacketDecoder", "SDK1_HEADER", "SDK2_HEADER", "sdk1_dtype", "sdk2_dtype"]
+__all__ = ["SDK1_HEADER", "SDK2_HEADER", "SLOT", "DecodedBatch", "PacketDecoder", "sdk1_dtype", "sdk2_dtype"]
 
 SLOT = 2048  # bytes a datagram may take in a batch buffer; one this long is too long for any Livox packet
 SDK1_HEADER, SDK2_HEADER = 18, 36
@@ -329,8 +342,9 @@ def _group(base, rows, ptype: _PointType, slots: int, head: int, pkg_time, step,
         refl = refl8.astype(np.float32)
     times = _slot_times(pkg_time, step, slots, ptype.returns)
     per = slots * ptype.returns
-    return dict(order=order, stream=stream, stamp=stamp, seq=seq, time_s=pkg_time, period_s=step * slots,
-                count=np.full(rows.size, per, np.int64), points=xyz, reflectivity=refl, times=times)
+    return {"order": order, "stream": stream, "stamp": stamp, "seq": seq, "time_s": pkg_time,
+            "period_s": step * slots, "count": np.full(rows.size, per, np.int64), "points": xyz,
+            "reflectivity": refl, "times": times}
 
 
 def _assemble(parts: list[dict]) -> DecodedBatch:

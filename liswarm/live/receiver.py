@@ -182,7 +182,7 @@ class UdpReceiver:
                 self._counts["empty"] += frame.dropped_empty
                 self._counts["frames"] += 1
                 self._put(frame)
-        except BaseException as err:  # handed to the consumer, which raises it
+        except BaseException as err:  # noqa: BLE001 - handed to the consumer thread, which raises it
             self._error = err
         finally:
             self._sock.close()

@@ -22,7 +22,13 @@ import numpy as np
 
 from liswarm.errors import InputError
 from liswarm.frame import Frame
-from liswarm.live.packets import _SDK2_CRC_FROM, SDK1_VERSION, SDK2_VERSION, sdk1_dtype, sdk2_dtype
+from liswarm.live.packets import (
+    _SDK2_CRC_FROM,
+    SDK1_VERSION,
+    SDK2_VERSION,
+    sdk1_dtype,
+    sdk2_dtype,
+)
 
 __all__ = ["PacketEncoder", "ReplayStats", "parse_udp_url", "replay", "send_packets"]
 
@@ -161,7 +167,8 @@ def send_packets(packets: Iterable[tuple[bytes, float]], url: str, *, rate: floa
     return stats
 
 
-def frame_packets(frames: Iterable[Frame], encoder: PacketEncoder, counter: ReplayStats) -> Iterator[tuple[bytes, float]]:
+def frame_packets(frames: Iterable[Frame], encoder: PacketEncoder,
+                  counter: ReplayStats) -> Iterator[tuple[bytes, float]]:
     """(packet, send time) of every frame's points in turn; frames must come in time order."""
     for frame in frames:
         t = frame.time_s + frame.offset_s.astype(np.float64)
