@@ -83,12 +83,14 @@ class UdpReceiver:
         reorder_s: reorder window [s] of packet time.
         idle_s: no datagram for this long flushes a partial frame (default: 2 frame periods).
         crc: SDK2 CRC-32 policy ("auto", "on", "off"; see `PacketDecoder`).
+        handshake: an SDK1 sensor's IP: discover it, hand it this port and keep it streaming
+            (`liswarm.live.handshake.SensorLink`; `handshake_options` go to it). None: passive.
     """
 
     def __init__(self, host: str, port: int, *, sdk: int | None = None, frame_rate: float = 10.0,
                  duration_s: float | None = None, queue_frames: int = 16, rcvbuf_bytes: int = 64 << 20,
                  batch_packets: int = 256, reorder_s: float = 0.01, idle_s: float | None = None,
-                 crc: str = "auto"):
+                 crc: str = "auto", handshake: str | None = None, handshake_options: dict | None = None):
         if not (frame_rate > 0 and np.isfinite(frame_rate)):
             raise InputError(f"frame_rate: must be a positive number, got {frame_rate!r}")
         if duration_s is not None and not (duration_s > 0):
@@ -103,6 +105,16 @@ class UdpReceiver:
         self.port = self._sock.getsockname()[1]  # the bound port (port 0 picks a free one)
         self.address = f"udp://{host}:{self.port}"
         self.framer = Framer(frame_period_s=1.0 / frame_rate, reorder_s=reorder_s, source=self.address)
+        self.link = None
+        if handshake is not None:
+            from liswarm.live.handshake import SensorLink
+
+            try:
+                self.link = SensorLink(handshake, self.port, **(handshake_options or {}))
+                self.link.start()
+            except BaseException:
+                self._sock.close()
+                raise
         self._buf = np.zeros((batch_packets, SLOT), np.uint8)
         self._views = [memoryview(self._buf[i]) for i in range(batch_packets)]
         self._queue: deque[Frame] = deque()
@@ -120,7 +132,8 @@ class UdpReceiver:
     @property
     def description(self) -> str:
         sdk = f"SDK{self.sdk}" if self.sdk else "SDK1/SDK2 by header"
-        return (f"{self.address} (Livox {sdk}, passive; {self.frame_rate:g} Hz frames; "
+        mode = "passive" if self.link is None else f"handshake with {self.link.sensor[0]}"
+        return (f"{self.address} (Livox {sdk}, {mode}; {self.frame_rate:g} Hz frames; "
                 f"SO_RCVBUF {self.rcvbuf_bytes} B)")
 
     @property
@@ -186,6 +199,8 @@ class UdpReceiver:
             self._error = err
         finally:
             self._sock.close()
+            if self.link is not None:
+                self.link.stop()
             with self._cond:
                 self._done = True
                 self._cond.notify_all()
