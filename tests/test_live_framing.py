@@ -146,3 +146,16 @@ def test_bad_options():
         Framer(frame_period_s=0.0)
     with pytest.raises(InputError):
         PacketOrder(reorder_s=float("nan"))
+
+
+def test_clock_stepping_back_starts_afresh(recording, rng):
+    frames, want = recording
+    before = packets_of(frames, 2)
+    again = stream(rng, frames=2)  # the sensor rebooted: its clock restarts 100 s earlier
+    for f in again:
+        f.time_s -= 100.0
+    framer = Framer(frame_period_s=0.1)
+    got = list(framer.frames(batches(before + packets_of(again, 2))))
+    assert [f.time_s for f in got] == pytest.approx([w.time_s for w in want] + [T0 - 100.0, T0 - 99.9])
+    assert framer.order.stats.clock_jumps == 1 and framer.order.stats.late == 0
+    assert sum(f.point_count for f in got) == 5 * 24_000

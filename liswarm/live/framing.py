@@ -28,6 +28,7 @@ __all__ = ["Framer", "OrderStats", "PacketOrder"]
 
 _SEEN_KEYS = 16384  # duplicate keys remembered (~7 s of one sensor's packets)
 _COUNTER_RESET = 32768  # an SDK2 counter jump this large is a sensor restart, not loss
+_CLOCK_JUMP_S = 1.0  # a packet this far before what was released: the clock stepped back, not a late packet
 
 
 @dataclass
@@ -40,6 +41,7 @@ class OrderStats:
     late: int = 0  # arrived after their place was released (beyond the reorder window)
     lost: int = 0  # missing by the stream's counters (SDK2) or timestamps (SDK1)
     counter_resets: int = 0
+    clock_jumps: int = 0  # the packet clock stepped back (a sensor reboot, a new time sync)
 
 
 class PacketOrder:
@@ -60,22 +62,43 @@ class PacketOrder:
         self._seen: set = set()
         self._seen_order: deque = deque()
         self._last: dict[int, tuple[int, float, float]] = {}  # stream -> (seq, time, period) released last
+        self.jumped: tuple[DecodedBatch, int] | None = None  # a batch whose packets from i on follow a step back
 
     def add(self, batch: DecodedBatch | None) -> Chunk | None:
-        """Takes a batch; returns the points now released (time order), or None."""
+        """Takes a batch; returns the points now released (time order), or None.
+
+        A packet more than a second older than what was released means the sensor clock stepped
+        back: the packets before it are taken, `jumped` is set, and the caller flushes and calls
+        `restart`, which takes the rest on a fresh clock.
+        """
         if batch is not None and batch.packet_count:
-            self._take(batch)
+            back = np.flatnonzero(batch.time_s < self.floor_s - _CLOCK_JUMP_S)
+            if back.size:
+                self.stats.clock_jumps += 1
+                self.jumped = (batch, int(back[0]))
+            self._take(batch, stop=int(back[0]) if back.size else None)
         return self._release(self._newest - self.reorder_s)
+
+    def restart(self) -> None:
+        """After a clock step back (and a flush): forget the old clock, take the held packets."""
+        batch, first = self.jumped
+        self.jumped = None
+        self._newest, self.floor_s = -np.inf, -np.inf
+        self._last.clear()
+        self._take(batch, start=first)
 
     def flush(self) -> Chunk | None:
         """Releases every pending packet (an idle sensor, the end of the stream)."""
         return self._release(np.inf)
 
-    def _take(self, batch: DecodedBatch) -> None:
-        keep = np.ones(batch.packet_count, bool)
-        keys = zip(batch.stream.tolist(), batch.stamp.tolist(), batch.seq.tolist())
+    def _take(self, batch: DecodedBatch, *, start: int = 0, stop: int | None = None) -> None:
+        """Takes packets start..stop-1 of a batch (duplicates and late ones counted and dropped)."""
+        stop = batch.packet_count if stop is None else stop
+        keep = np.zeros(batch.packet_count, bool)
+        keep[start:stop] = True
+        keys = zip(batch.stream[start:stop].tolist(), batch.stamp[start:stop].tolist(), batch.seq[start:stop].tolist())
         seen, order = self._seen, self._seen_order
-        for i, key in enumerate(keys):
+        for i, key in enumerate(keys, start):
             if key in seen:
                 keep[i] = False
                 self.stats.duplicates += 1
@@ -228,6 +251,12 @@ class Framer:
             chunk = self.order.add(batch)
             if chunk is not None:
                 yield chunk
+            if self.order.jumped is not None:  # the clock stepped back: close every frame, start afresh
+                chunk = self.order.flush()
+                if chunk is not None:
+                    yield chunk
+                self.order.restart()
+                return
         chunk = self.order.flush()
         if chunk is not None:
             yield chunk
