@@ -5,6 +5,8 @@ In one run, on one stream of packets (SDK1 data type 2 and SDK2 data type 1, 96 
   decode+frame    the same, then reorder/duplicate/loss bookkeeping and frames (`Framer`)
   recv_into       a bare loop that only reads the datagrams a sender process blasts over loopback
   receiver        `UdpReceiver` (thread: recv, decode, frame, queue) under the same blast
+  paced xR        `UdpReceiver` while a sender process replays at R x one sensor's 240k points/s
+                  for --paced-s seconds: packets lost and this process's CPU share (receiver thread)
 Target: the decoder sustains >= 2.4M points/s (10x one sensor's 240k). Prints a table, writes JSON.
 
     python benchmarks/bench_live.py --packets 20000 --json benchmarks/results/live_cpu.json
@@ -25,18 +27,20 @@ import numpy as np
 from liswarm.live.framing import Framer
 from liswarm.live.packets import SLOT, PacketDecoder
 from liswarm.live.receiver import UdpReceiver
-from liswarm.live.replay import PacketEncoder
+from liswarm.live.replay import PacketEncoder, send_packets
 
 POINTS = 96
 
 
-def make_packets(sdk: int, count: int) -> list[bytes]:
+def make_packets(sdk: int, count: int, *, with_times: bool = False):
+    """`count` packets of a 240k points/s stream (and their send times [s] with `with_times`)."""
     rng = np.random.default_rng(5)
     n = count * POINTS
     t = 100.0 + np.arange(n) / 240_000
     pts = rng.uniform(-200, 200, (n, 3))
     pts[rng.random(n) < 0.05] = 0  # some beams without a return
-    return PacketEncoder(sdk=sdk).encode(t, pts, rng.integers(0, 256, n))[0]
+    packets, send = PacketEncoder(sdk=sdk).encode(t, pts, rng.integers(0, 256, n))
+    return (packets, send) if with_times else packets
 
 
 def fill(packets: list[bytes], batch: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -123,10 +127,35 @@ def bench_receiver(packets, batch: int) -> dict:
             "points_per_s": points / max(last - t0, 1e-9), "rcvbuf_bytes": s.rcvbuf_bytes}
 
 
+def _paced(port: int, packets: list[bytes], send: np.ndarray, rate: float, ready) -> None:
+    ready.wait()
+    send_packets(zip(packets, send.tolist()), f"udp://127.0.0.1:{port}", rate=rate)
+
+
+def bench_paced(sdk: int, rate: float, seconds: float, batch: int) -> dict:
+    packets, send = make_packets(sdk, int(seconds * 2_500 * rate), with_times=True)
+    rx = UdpReceiver("127.0.0.1", 0, batch_packets=batch, idle_s=0.3, queue_frames=1000)
+    ready = mp.Event()
+    proc = mp.Process(target=_paced, args=(rx.port, packets, send, rate, ready))
+    proc.start()
+    cpu0, t0 = time.process_time(), time.perf_counter()
+    ready.set()
+    for _f in rx.frames:
+        if rx.stats.partial_flushes:
+            rx.stop()
+    wall, cpu = time.perf_counter() - t0 - 0.3, time.process_time() - cpu0
+    proc.join()
+    s = rx.stats
+    return {"rate_x": rate, "points_per_s_sent": 240_000 * rate, "seconds": seconds, "sent": len(packets),
+            "datagrams": s.datagrams, "lost": s.lost, "frames": s.frames, "frames_dropped": s.frames_dropped,
+            "cpu_share_of_one_core": cpu / max(wall, 1e-9)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--packets", type=int, default=20_000)
     ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--paced-s", type=float, default=4.0, help="seconds of each paced replay (0: none)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     rows = []
@@ -137,7 +166,8 @@ def main() -> None:
         row = {"sdk": sdk, "packets": args.packets, "batch": args.batch,
                "decode_points_per_s": bench_decode(packets, args.batch, False),
                "decode_frame_points_per_s": bench_decode(packets, args.batch, True),
-               "bare_recv_into": bare, "receiver": rx}
+               "bare_recv_into": bare, "receiver": rx,
+               "paced": [bench_paced(sdk, r, args.paced_s, args.batch) for r in (1.0, 10.0)] if args.paced_s else []}
         rows.append(row)
     print(f"{'sdk':>3} {'decode':>12} {'decode+frame':>13} {'recv_into':>12} {'receiver':>12}   "
           f"(points/s; receiver: datagrams got/sent, lost)")
@@ -146,6 +176,12 @@ def main() -> None:
         print(f"{r['sdk']:>3} {r['decode_points_per_s'] / 1e6:>11.2f}M {r['decode_frame_points_per_s'] / 1e6:>12.2f}M "
               f"{r['bare_recv_into']['points_per_s'] / 1e6:>11.2f}M {rx['points_per_s'] / 1e6:>11.2f}M   "
               f"{rx['datagrams']}/{rx['sent']}, lost {rx['lost']}")
+    for r in rows:
+        for p in r["paced"]:
+            print(f"SDK{r['sdk']} paced x{p['rate_x']:g} ({p['points_per_s_sent'] / 1e6:.2f}M points/s, "
+                  f"{p['seconds']:g} s): {p['datagrams']}/{p['sent']} datagrams, lost {p['lost']}, "
+                  f"frames dropped {p['frames_dropped']}, "
+                  f"receiver CPU {100 * p['cpu_share_of_one_core']:.0f}% of a core")
     out = {"cpu": platform.processor() or platform.machine(), "cores": mp.cpu_count(), "target_points_per_s": 2.4e6,
            "rows": rows}
     if args.json:

@@ -115,7 +115,7 @@ class PacketOrder:
         if idx.size == 0:
             return
         tk = t[idx]
-        before = np.maximum.accumulate(np.r_[self._newest, tk])[:-1]  # newest time seen before each
+        before = np.maximum.accumulate(np.concatenate([[self._newest], tk]))[:-1]  # newest seen before each
         self.stats.reordered += int((tk < before).sum())
         self._newest = max(self._newest, float(tk.max()))
         self._entries.append((batch, idx))
@@ -126,33 +126,39 @@ class PacketOrder:
         parts = []  # (entry number, packet index) of the released packets
         rest = []
         for e, (batch, idx) in enumerate(self._entries):
-            out = batch.time_s[idx] <= cutoff
+            t = batch.time_s[idx]
+            if t.max() <= cutoff:  # all of it (the usual)
+                parts.append((e, idx))
+                continue
+            out = t <= cutoff
             if out.any():
                 parts.append((e, idx[out]))
-            if not out.all():
-                rest.append((batch, idx[~out]))
+            rest.append((batch, idx[~out]))
         if not parts:
             return None
         entries = self._entries
         self._entries = rest
-        ent = np.concatenate([np.full(p.size, e) for e, p in parts])
-        pk = np.concatenate([p for _, p in parts])
-        time_s = np.concatenate([entries[e][0].time_s[p] for e, p in parts])
-        order = np.argsort(time_s, kind="stable")
-        ent, pk, time_s = ent[order], pk[order], time_s[order]
-        self.floor_s = max(self.floor_s, float(time_s[-1]))
-        self.stats.packets += pk.size
-        self._count_lost(entries, ent, pk, time_s)
-        return self._points(entries, ent, pk)
+        # every per-packet field of the released packets at once, in release (time) order
+        cat = {name: _join([getattr(entries[e][0], name)[p] for e, p in parts])
+               for name in ("time_s", "stream", "seq", "period_s", "first", "count")}
+        cat["entry"] = _join([np.full(p.size, e) for e, p in parts])
+        order = np.argsort(cat["time_s"], kind="stable")
+        if (order[1:] < order[:-1]).any():
+            cat = {k: v[order] for k, v in cat.items()}
+        self.floor_s = max(self.floor_s, float(cat["time_s"][-1]))
+        self.stats.packets += order.size
+        self._count_lost(cat)
+        return self._points(entries, cat)
 
-    def _count_lost(self, entries, ent, pk, time_s) -> None:
-        stream, seq, period = (_field(entries, ent, pk, name) for name in ("stream", "seq", "period_s"))
-        for s in _distinct(stream):
-            sel = np.flatnonzero(stream == s)
-            q, t, p = seq[sel], time_s[sel], period[sel]
+    def _count_lost(self, cat: dict) -> None:
+        stream, seq, period, time_s = cat["stream"], cat["seq"], cat["period_s"], cat["time_s"]
+        streams = _distinct(stream)
+        for s in streams:
+            sel = None if len(streams) == 1 else np.flatnonzero(stream == s)
+            q, t, p = (seq, time_s, period) if sel is None else (seq[sel], time_s[sel], period[sel])
             prev = self._last.get(s)
             if prev is not None:
-                q, t, p = np.r_[prev[0], q], np.r_[prev[1], t], np.r_[prev[2], p]
+                q, t, p = (np.concatenate([[v], a]) for v, a in zip(prev, (q, t, p)))
             self._last[s] = (int(q[-1]), float(t[-1]), float(p[-1]))
             if q.size < 2:
                 continue
@@ -169,33 +175,23 @@ class PacketOrder:
                 missing = np.where(steps > 1.5, np.rint(steps) - 1, 0)
                 self.stats.lost += int(missing.sum())
 
-    def _points(self, entries, ent, pk) -> Chunk:
+    def _points(self, entries, cat: dict) -> Chunk:
         """The released packets' points, in release order, as one chunk (slices where runs allow)."""
-        firsts, counts = _field(entries, ent, pk, "first"), _field(entries, ent, pk, "count")
+        ent, firsts, counts = cat["entry"], cat["first"], cat["count"]
         # runs: consecutive packets of one entry whose rows follow each other
-        cut = np.flatnonzero((ent[1:] != ent[:-1]) | (firsts[1:] != firsts[:-1] + counts[:-1])) + 1
-        starts = np.r_[0, cut]
-        ends = np.r_[cut, pk.size]
+        cut = (np.flatnonzero((ent[1:] != ent[:-1]) | (firsts[1:] != firsts[:-1] + counts[:-1])) + 1).tolist()
         pts, refl, times = [], [], []
-        for a, b in zip(starts.tolist(), ends.tolist()):
+        for a, b in zip([0] + cut, cut + [ent.size]):
             batch = entries[int(ent[a])][0]
             lo, hi = int(firsts[a]), int(firsts[b - 1] + counts[b - 1])
             pts.append(batch.points[lo:hi])
             refl.append(batch.reflectivity[lo:hi])
             times.append(batch.times[lo:hi])
-        join = (lambda xs: xs[0] if len(xs) == 1 else np.concatenate(xs))
-        return Chunk(points=join(pts), reflectivity=join(refl), time_s=join(times), finite=True)
+        return Chunk(points=_join(pts), reflectivity=_join(refl), time_s=_join(times), finite=True)
 
 
-def _field(entries, ent: np.ndarray, pk: np.ndarray, name: str) -> np.ndarray:
-    """Per-packet field `name` of the released packets (entry `ent`, packet `pk` each), release order."""
-    if ent.size and ent[0] == ent[-1] and bool((ent == ent[0]).all()):
-        return getattr(entries[int(ent[0])][0], name)[pk]
-    out = np.empty(pk.size, getattr(entries[0][0], name).dtype)
-    for e in _distinct(ent):
-        sel = ent == e
-        out[sel] = getattr(entries[e][0], name)[pk[sel]]
-    return out
+def _join(parts: list[np.ndarray]) -> np.ndarray:
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def _distinct(a: np.ndarray) -> list[int]:

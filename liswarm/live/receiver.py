@@ -83,6 +83,7 @@ class UdpReceiver:
         reorder_s: reorder window [s] of packet time.
         idle_s: no datagram for this long flushes a partial frame (default: 2 frame periods).
         crc: SDK2 CRC-32 policy ("auto", "on", "off"; see `PacketDecoder`).
+        gather_s: a batch is decoded at most this long [s] after its first datagram.
         handshake: an SDK1 sensor's IP: discover it, hand it this port and keep it streaming
             (`liswarm.live.handshake.SensorLink`; `handshake_options` go to it). None: passive.
     """
@@ -90,7 +91,8 @@ class UdpReceiver:
     def __init__(self, host: str, port: int, *, sdk: int | None = None, frame_rate: float = 10.0,
                  duration_s: float | None = None, queue_frames: int = 16, rcvbuf_bytes: int = 64 << 20,
                  batch_packets: int = 256, reorder_s: float = 0.01, idle_s: float | None = None,
-                 crc: str = "auto", handshake: str | None = None, handshake_options: dict | None = None):
+                 crc: str = "auto", handshake: str | None = None, handshake_options: dict | None = None,
+                 gather_s: float = 0.005):
         if not (frame_rate > 0 and np.isfinite(frame_rate)):
             raise InputError(f"frame_rate: must be a positive number, got {frame_rate!r}")
         if duration_s is not None and not (duration_s > 0):
@@ -100,6 +102,7 @@ class UdpReceiver:
         self.decoder = PacketDecoder(sdk=sdk, crc=crc)
         self.sdk, self.frame_rate, self.duration_s = sdk, float(frame_rate), duration_s
         self.idle_s = 2.0 / frame_rate if idle_s is None else float(idle_s)
+        self.gather_s = float(gather_s)
         self._sock = _bind(host, port, rcvbuf_bytes)
         self.rcvbuf_bytes = self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
         self.port = self._sock.getsockname()[1]  # the bound port (port 0 picks a free one)
@@ -206,14 +209,19 @@ class UdpReceiver:
                 self._cond.notify_all()
 
     def _batches(self):
-        """Decoded batches as datagrams arrive; None marks an idle port (flush)."""
+        """Decoded batches as datagrams arrive; None marks an idle port (flush).
+
+        A batch is decoded when the buffer is full or `gather_s` after its first datagram: a
+        decode costs about a millisecond whatever its size, so at one sensor's rate a batch of a
+        few ms of packets keeps the thread's load low, and under a burst batches grow to the buffer.
+        """
         sock, views, buf = self._sock, self._views, self._buf
         sizes = np.zeros(len(views), np.int64)
         senders = np.zeros(len(views), np.int64)
         deadline = None if self.duration_s is None else self._t0 + self.duration_s
-        last_rx, dirty = time.monotonic(), False
+        last_rx, first_rx, dirty, n = time.monotonic(), 0.0, False, 0
         while not self._stop.is_set():
-            n = 0
+            got = n
             while n < len(views):
                 try:
                     size, addr = sock.recvfrom_into(views[n])
@@ -225,17 +233,26 @@ class UdpReceiver:
             now = time.monotonic()
             if deadline is not None and now >= deadline:
                 break
-            if n:
+            if n > got:
+                first_rx = now if got == 0 else first_rx
                 last_rx, dirty = now, True
+            if n and (n == len(views) or now - first_rx >= self.gather_s):
                 batch = self.decoder.decode(buf, sizes[:n], senders[:n])
+                n = 0
                 if batch is not None:
                     yield batch
                 continue
-            if dirty and now - last_rx >= self.idle_s:
+            if not n and dirty and now - last_rx >= self.idle_s:
                 dirty = False
                 yield None  # the sensor stopped: flush the partial frame
-            wait = _POLL_S if deadline is None else max(0.0, min(_POLL_S, deadline - now))
-            select.select([sock], [], [], wait)
+            wait = self.gather_s - (now - first_rx) if n else _POLL_S
+            if deadline is not None:
+                wait = min(wait, deadline - now)
+            select.select([sock], [], [], max(0.0, wait))
+        if n:  # datagrams read before the end
+            batch = self.decoder.decode(buf, sizes[:n], senders[:n])
+            if batch is not None:
+                yield batch
 
 
 def _bind(host: str, port: int, rcvbuf_bytes: int) -> socket.socket:
