@@ -6,7 +6,9 @@ In one run, on one stream of packets (SDK1 data type 2 and SDK2 data type 1, 96 
   recv_into       a bare loop that only reads the datagrams a sender process blasts over loopback
   receiver        `UdpReceiver` (thread: recv, decode, frame, queue) under the same blast
   paced xR        `UdpReceiver` while a sender process replays at R x one sensor's 240k points/s
-                  for --paced-s seconds: packets lost and this process's CPU share (receiver thread)
+                  for --paced-s seconds: packets lost, this process's CPU share (receiver thread),
+                  and the delay from a frame's last packet (when the sender was due to send it) to
+                  the frame coming out of the receiver
 Target: the decoder sustains >= 2.4M points/s (10x one sensor's 240k). Prints a table, writes JSON.
 
     python benchmarks/bench_live.py --packets 20000 --json benchmarks/results/live_cpu.json
@@ -140,15 +142,22 @@ def bench_paced(sdk: int, rate: float, seconds: float, batch: int) -> dict:
     proc.start()
     cpu0, t0 = time.process_time(), time.perf_counter()
     ready.set()
-    for _f in rx.frames:
+    latency = []
+    for f in rx.frames:
         if rx.stats.partial_flushes:
             rx.stop()
+            continue
+        # the frame's last packet left the sender when its last point (just before the frame end) was due
+        last_sent = t0 + (f.time_s + 0.1 - 1 / 240_000 - send[0]) / rate
+        latency.append(time.perf_counter() - last_sent)
     wall, cpu = time.perf_counter() - t0 - 0.3, time.process_time() - cpu0
     proc.join()
     s = rx.stats
     return {"rate_x": rate, "points_per_s_sent": 240_000 * rate, "seconds": seconds, "sent": len(packets),
             "datagrams": s.datagrams, "lost": s.lost, "frames": s.frames, "frames_dropped": s.frames_dropped,
-            "cpu_share_of_one_core": cpu / max(wall, 1e-9)}
+            "cpu_share_of_one_core": cpu / max(wall, 1e-9),
+            "latency_ms_median": 1e3 * float(np.median(latency)) if latency else None,
+            "latency_ms_p95": 1e3 * float(np.percentile(latency, 95)) if latency else None}
 
 
 def main() -> None:
@@ -181,7 +190,8 @@ def main() -> None:
             print(f"SDK{r['sdk']} paced x{p['rate_x']:g} ({p['points_per_s_sent'] / 1e6:.2f}M points/s, "
                   f"{p['seconds']:g} s): {p['datagrams']}/{p['sent']} datagrams, lost {p['lost']}, "
                   f"frames dropped {p['frames_dropped']}, "
-                  f"receiver CPU {100 * p['cpu_share_of_one_core']:.0f}% of a core")
+                  f"receiver CPU {100 * p['cpu_share_of_one_core']:.0f}% of a core, last packet -> frame "
+                  f"{p['latency_ms_median']:.0f} ms median, {p['latency_ms_p95']:.0f} ms p95")
     out = {"cpu": platform.processor() or platform.machine(), "cores": mp.cpu_count(), "target_points_per_s": 2.4e6,
            "rows": rows}
     if args.json:
