@@ -114,6 +114,9 @@ def test_mixed_batch_keeps_arrival_order_and_skips_imu(rng):
     np.testing.assert_allclose(got.points, np.concatenate([x0, x1, x2]), atol=2e-5)
     assert got.first.tolist() == [0, 96, 196] and dec.stats.imu_packets == 1
     assert dec.stats.last_accel_g == pytest.approx((0.01, -0.02, 0.98))
+    imu2 = struct.pack("<BHHHHBBB12sIQ", 0, 60, 0, 1, 0, 0, 0, 0, b"", 0, 0) + struct.pack("<6f", 0, 0, 0, 0, 1, 0)
+    assert dec.decode(*batch([imu2])) is None and dec.stats.imu_packets == 2  # SDK2 IMU (data type 0)
+    assert dec.stats.last_accel_g == (0.0, 1.0, 0.0)
 
 
 def test_malformed_datagrams_counted_by_reason(rng):

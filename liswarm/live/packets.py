@@ -124,7 +124,7 @@ class DecodeStats:
     rows: int = 0  # point slots decoded (no-return rows included)
     malformed: Counter = field(default_factory=Counter)
     crc: str = "not seen"  # SDK2 CRC-32: "verified", "unverified (...)", "off" or "not seen"
-    last_accel_g: tuple | None = None  # the latest IMU accelerometer reading [g] (SDK1 type 6)
+    last_accel_g: tuple | None = None  # the latest IMU accelerometer reading [g] (SDK1 type 6, SDK2 type 0)
 
 
 class PacketDecoder:
@@ -208,11 +208,7 @@ class PacketDecoder:
         reason[rows[bad_type]] = _TYPE
         reason[rows[bad_len]] = _LENGTH
         imu = ~bad_type & ~bad_len & (dt == _V1_IMU)
-        if imu.any():
-            self.stats.imu_packets += int(imu.sum())
-            last = int(rows[np.flatnonzero(imu)[-1]])
-            acc = np.frombuffer(bytes(base[last * SLOT + SDK1_HEADER + 12 : last * SLOT + SDK1_HEADER + 24]), "<f4")
-            self.stats.last_accel_g = tuple(float(v) for v in acc)
+        self._imu(base, rows, imu, SDK1_HEADER)
         good = ~bad_type & ~bad_len & ~imu
         utc = good & (heads["timestamp_type"] == 3)
         if utc.any():  # a UTC date-hour field must be a real date (as the LVX reader demands)
@@ -236,6 +232,16 @@ class PacketDecoder:
             parts.append(_group(base, rows[g], ptype, ptype.slots, SDK1_HEADER, pkg_time[g], step, stream[g],
                                 heads["timestamp"][g].view(np.int64), np.full(g.size, -1, np.int64), order=rows[g]))
         return parts
+
+    def _imu(self, base, rows, imu: np.ndarray, head: int) -> None:
+        """Counts IMU packets and keeps the latest accelerometer reading (gyro xyz, acc xyz: 6 x f32)."""
+        if not imu.any():
+            return
+        self.stats.imu_packets += int(imu.sum())
+        at = int(rows[np.flatnonzero(imu)[-1]]) * SLOT + head + 12
+        acc = np.frombuffer(bytes(base[at : at + 12]), "<f4")
+        if np.isfinite(acc).all():
+            self.stats.last_accel_g = tuple(float(v) for v in acc)
 
     def _sdk1_spacing(self, stream: np.ndarray, pkg_time: np.ndarray, ptype: _PointType) -> np.ndarray:
         """Point spacing [s] per packet: given, measured per stream, or nominal until measured."""
@@ -268,7 +274,10 @@ class PacketDecoder:
         bad_len |= imu & (heads["length"] != size)
         reason[rows[bad_type]] = _TYPE
         reason[rows[bad_len]] = _LENGTH
-        self.stats.imu_packets += int((imu & ~bad_len).sum())
+        imu_ok = imu & ~bad_len & (size >= SDK2_HEADER + _V1_IMU_SIZE)
+        bad_len |= imu & ~imu_ok
+        reason[rows[imu & ~imu_ok]] = _LENGTH
+        self._imu(base, rows, imu_ok, SDK2_HEADER)
         good = ~bad_type & ~bad_len & ~imu
         if self.crc_mode != "off" and good.any():
             good &= self._crc_ok(base, rows, size, heads["crc32"], good, reason)

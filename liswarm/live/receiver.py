@@ -46,6 +46,8 @@ class LiveStats:
         partial_flushes: frames closed early because the sensor went idle.
         rcvbuf_bytes: the SO_RCVBUF the kernel granted (Linux reports twice the request it honours).
         crc: the SDK2 CRC-32 state.
+        accel_g: the latest IMU accelerometer reading (x, y, z) [g] in the sensor frame, or None:
+            its direction is gravity's, for levelling the cloud when no sensor pose is given.
     """
 
     datagrams: int = 0
@@ -63,6 +65,7 @@ class LiveStats:
     partial_flushes: int = 0
     rcvbuf_bytes: int = 0
     crc: str = ""
+    accel_g: tuple | None = None
     seconds: float = 0.0
 
     def as_dict(self) -> dict:
@@ -147,6 +150,7 @@ class UdpReceiver:
                          malformed=dict(d.malformed), duplicates=o.duplicates, reordered=o.reordered, late=o.late,
                          frames=self._counts["frames"], frames_dropped=self._counts["dropped"],
                          partial_flushes=self.framer.flushes, rcvbuf_bytes=self.rcvbuf_bytes, crc=d.crc,
+                         accel_g=d.last_accel_g,
                          seconds=time.monotonic() - self._t0)
 
     @property
