@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import os
 import platform
 import socket
 import time
@@ -167,6 +168,7 @@ def main() -> None:
     ap.add_argument("--paced-s", type=float, default=4.0, help="seconds of each paced replay (0: none)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
+    load_before = os.getloadavg()[0]  # the machine is shared: a busy one starves the receiver thread
     rows = []
     for sdk in (1, 2):
         packets = make_packets(sdk, args.packets)
@@ -193,7 +195,8 @@ def main() -> None:
                   f"receiver CPU {100 * p['cpu_share_of_one_core']:.0f}% of a core, last packet -> frame "
                   f"{p['latency_ms_median']:.0f} ms median, {p['latency_ms_p95']:.0f} ms p95")
     out = {"cpu": platform.processor() or platform.machine(), "cores": mp.cpu_count(), "target_points_per_s": 2.4e6,
-           "rows": rows}
+           "load_average_1min_before_after": [load_before, os.getloadavg()[0]], "rows": rows}
+    print(f"load average (1 min) before / after: {load_before:.1f} / {os.getloadavg()[0]:.1f}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(out, indent=2))
