@@ -332,10 +332,30 @@ class BruteForceDBSCAN:
             "bbox_min": bmin.cpu().numpy(),
             "bbox_max": bmax.cpu().numpy(),
             "covariance": cov.reshape(-1, 3, 3).cpu().numpy(),
+            "range": torch.linalg.norm(centroid, dim=1).cpu().numpy(),
+            **self._return_rows(vrefl[sel].double(), voffs[sel].double(), ls, c),
         }
         t3 = time.perf_counter()
         timings.update(downsample=(t1 - t0) * 1e3, cluster=(t2 - t1) * 1e3, reduce=(t3 - t2) * 1e3, total=(t3 - t0) * 1e3)
         return PeerResult(points=vox.cpu().numpy(), labels=labels, clusters=rows, timings_ms=timings)
+
+    def _return_rows(self, refl, offs, ls, c: int) -> dict:
+        """Per-cluster reflectivity mean/max (NaN-aware, as numpy_cluster_rows) and first/last time."""
+        torch = self.torch
+        valid = ~torch.isnan(refl)
+        zeros = torch.zeros(c, dtype=torch.float64, device=self.device)
+        refl_sum = zeros.clone().index_add_(0, ls, torch.where(valid, refl, 0))
+        refl_count = zeros.clone().index_add_(0, ls, valid.double())
+        refl_max = torch.full_like(zeros, -float("inf")).scatter_reduce_(
+            0, ls, torch.where(valid, refl, -float("inf")), "amax"
+        )
+        refl_max[refl_count == 0] = float("nan")  # np.fmax of only NaNs is NaN
+        return {
+            "reflectivity_mean": (refl_sum / refl_count.clamp(min=1)).cpu().numpy(),
+            "reflectivity_max": refl_max.cpu().numpy(),
+            "time_first": torch.full_like(zeros, float("inf")).scatter_reduce_(0, ls, offs, "amin").cpu().numpy(),
+            "time_last": torch.full_like(zeros, -float("inf")).scatter_reduce_(0, ls, offs, "amax").cpu().numpy(),
+        }
 
     def pair_rate(self, *, n: int = 4096, repeats: int = 3) -> float:
         """Measured pairwise tests per second of one chunked pass (for skipping hopeless sizes)."""

@@ -241,8 +241,10 @@ def walk_or_error(fn, path):
 @pytest.mark.parametrize("batch_points", [1, 100, 1 << 21])
 def test_batched_walk_equals_plain_walk(tmp_path, rng, monkeypatch, batch_points):
     monkeypatch.setattr(layout, "_BATCH_POINTS", batch_points)
-    batched = (lambda path, buf, size, header: np.concatenate(
-        [np.empty(0, np.int64)] + list(layout._frames(path, buf, size, header))))
+
+    def batched(path, buf, size, header):
+        return np.concatenate([np.empty(0, np.int64)] + list(layout._frames(path, buf, size, header)))
+
     seeds = [make_v1(rng, [2], frames=4)[0], make_v1(rng, [0, 2, 4, 7], imu=False, frames=3)[0],
              make_v2(rng, 1, frames=4)[0], make_v2(rng, 2, frames=3, slots=50)[0]]
     for k, data in enumerate(seeds):

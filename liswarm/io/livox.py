@@ -347,8 +347,12 @@ def _decode_cartesian(base: np.ndarray, offs: np.ndarray, ptype: _PointType, slo
         if ordered and m:  # checked while the block is in cache (and then not again by `reframe`)
             ordered = bool((times[max(at - 1, 0) + 1 : at + m] >= times[max(at - 1, 0) : at + m - 1]).all())
         at += m
-    join = (lambda parts, dtype: np.concatenate(parts) if parts else np.empty(0, dtype))
-    return xyz[:at], refl[:at], times[:at], join(empty_t, np.float64), join(dropped, np.int64), ordered
+    return xyz[:at], refl[:at], times[:at], _joined(empty_t, np.float64), _joined(dropped, np.int64), ordered
+
+
+def _joined(parts: list, dtype) -> np.ndarray:
+    """The parts end to end, or an empty array of `dtype` when there are none."""
+    return np.concatenate(parts) if parts else np.empty(0, dtype)
 
 
 def _check_in_file(path, offs: np.ndarray, package_size: int, size: int) -> None:

@@ -34,7 +34,6 @@ from functools import cached_property
 import numpy as np
 
 from liswarm.capacity import grown_capacity
-from liswarm.capacity import grown_capacity
 from liswarm.config import Config
 from liswarm.device import init_warp, resolve_device
 from liswarm.errors import InputError
