@@ -95,7 +95,8 @@ def main(argv=None):
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--clusters", default="500,15000")
     ap.add_argument("--reps", type=int, default=5)
-    ap.add_argument("--feature-limit", type=int, default=2000, help="clusters whose alpha shapes are timed (then scaled)")
+    ap.add_argument("--feature-limit", type=int, default=2000,
+                    help="clusters whose alpha shapes are timed (then scaled)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--weights", type=Path, default=None, help="weights file (default: the shipped weights)")
     args = ap.parse_args(argv)

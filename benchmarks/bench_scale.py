@@ -93,7 +93,8 @@ class ReplicatedScene:
         noise = rng.uniform(lo, hi, (self.noise, 3))
         pts = np.concatenate([drone_pts, ground.astype(np.float32), noise.astype(np.float32)])
         total = len(pts)
-        refl = np.concatenate([rng.uniform(60, 200, n), rng.uniform(5, 40, self.ground), rng.uniform(0, 30, self.noise)])
+        refl = np.concatenate([rng.uniform(60, 200, n), rng.uniform(5, 40, self.ground),
+                               rng.uniform(0, 30, self.noise)])
         return Frame(points=np.ascontiguousarray(pts, np.float32), reflectivity=refl.astype(np.float32),
                      offset_s=rng.uniform(0, self.dt, total).astype(np.float32), time_s=t, index=index)
 
@@ -459,7 +460,9 @@ def main(argv=None):
             # like for like: the peer does preprocess..reduce, no classification or tracking
             "speedup_vs_sklearn": peers["sklearn_pipeline"] / m["detect_latency_ms"]["median"],
             "speedup_vs_sklearn_end_to_end": peers["sklearn_pipeline"] / m["latency_ms"]["median"],
-            "streamed_ms_over_h2d_floor": (1e3 / m["fps"] / peers["h2d_floor"]) if m["fps"] and peers["h2d_floor"] else None,
+            "streamed_ms_over_h2d_floor": (
+                (1e3 / m["fps"] / peers["h2d_floor"]) if m["fps"] and peers["h2d_floor"] else None
+            ),
             "wall_s": time.perf_counter() - t0,
         }
         results.append(row)
@@ -473,7 +476,8 @@ def main(argv=None):
     if args.json:
         print(f"\nwrote {args.json}")
     if args.plot:
-        plot(results, args.plot, f"liswarm scalability on {out['machine'].get('gpu', out['machine']['cpu'])} ({device})")
+        machine = out["machine"].get("gpu", out["machine"]["cpu"])
+        plot(results, args.plot, f"liswarm scalability on {machine} ({device})")
         print(f"wrote {args.plot}")
     return out
 

@@ -132,7 +132,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="scenario length (frames are taken mid-show)")
     ap.add_argument("--replicate", action="store_true", help="sizes above 500 use the paper's replication mode")
     ap.add_argument("--baseline-rays", type=int, default=60,
-                    help="rays cast by trimesh's numpy ray_triangle (Embree, if installed, casts all); -1 = no baseline")
+                    help="rays cast by trimesh's numpy ray_triangle (Embree, if installed, casts all); "
+                         "-1 = no baseline")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     from liswarm.device import init_warp
@@ -177,8 +178,9 @@ def main(argv=None) -> int:
 
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({
-            "device": args.device, "device_name": device_name, "host": platform.node(), "python": platform.python_version(),
-            "warp": wp.__version__, "results": results, "baseline_trimesh": baseline}, indent=2, default=float))
+            "device": args.device, "device_name": device_name, "host": platform.node(),
+            "python": platform.python_version(), "warp": wp.__version__, "results": results,
+            "baseline_trimesh": baseline}, indent=2, default=float))
     return 0
 
 

@@ -73,13 +73,15 @@ def fault_report(sim, events) -> dict:
                      "returns_0.5s": int(pts[(t >= f.time_s) & (t < f.time_s + 0.5)].sum()),
                      "returns_2s": int(pts[(t >= f.time_s) & (t < f.time_s + 2.0)].sum()),
                      "reported_as": None if j is None else events[j]["kind"], "latency_s": lat,
-                     "within_0.5s": lat is not None and lat <= 0.5, "detail": None if j is None else events[j]["detail"]})
+                     "within_0.5s": lat is not None and lat <= 0.5,
+                     "detail": None if j is None else events[j]["detail"]})
     return {"match": {k: v for k, v in m.items() if k not in ("pairs", "late_pairs")}, "faults": rows,
             "false_events": [events[j] for j in m["unmatched_detected"]]}
 
 
 def show_case(args, config):
-    sim = simulate(ScenarioConfig(drones=args.drones, birds=args.birds, seconds=args.seconds, seed=args.seed), device=args.device)
+    sim = simulate(ScenarioConfig(drones=args.drones, birds=args.birds, seconds=args.seconds, seed=args.seed),
+                   device=args.device)
     s = run_sim(sim, device=args.device, config=config, truth=args.only != "faults")
     out = {"drones": args.drones, "seconds": args.seconds, "frames": s["frames"], "faults": s.get("fault_match"),
            "fault_report": fault_report(sim, s["fault_events"]), "frame_ms_median": s["timings"]["total"]["median_ms"],
@@ -98,8 +100,8 @@ def rmse_case(distance, args, config):
 
 
 def fault_free_case(args, config):
-    sim = simulate(ScenarioConfig(drones=args.drones, birds=args.birds, seconds=args.fault_free_seconds, seed=args.seed + 2,
-                                  faults={}), device=args.device)
+    sim = simulate(ScenarioConfig(drones=args.drones, birds=args.birds, seconds=args.fault_free_seconds,
+                                  seed=args.seed + 2, faults={}), device=args.device)
     t0 = time.perf_counter()
     s = run_sim(sim, device=args.device, config=config, truth=False)
     return {"seconds": args.fault_free_seconds, "false_faults": s["faults"], "kinds": s["fault_kinds"],
@@ -112,7 +114,8 @@ def close_pair_case(args, config):
                TargetSpec(kind="drone", span_m=0.25, position=(50.0, 0.0, 12.55), velocity=(0.0, 1.0, 0.0))]
     sim = simulate_targets(targets, seconds=3.0, seed=args.seed, device=args.device)
     s = run_sim(sim, device=args.device, config=config)
-    return {"drone_tracks": s["tracks"], "metrics": s["metrics"], "resolved": s["tracks"] == 2 and s["metrics"]["mota"] > 0.9}
+    return {"drone_tracks": s["tracks"], "metrics": s["metrics"],
+            "resolved": s["tracks"] == 2 and s["metrics"]["mota"] > 0.9}
 
 
 def _fault_rows(result, args) -> list:
@@ -120,7 +123,8 @@ def _fault_rows(result, args) -> list:
     rep = s["fault_report"]
     m = rep["match"]
     per_min = 60.0 * m["false_alarms"] / max(args.seconds, 1e-9)
-    rows = [("faults injected / reported (0.5 s) / late (<= 10 s)", f"{m['injected']} / {m['matched']} / {m['late']}", "all in 0.5 s"),
+    rows = [("faults injected / reported (0.5 s) / late (<= 10 s)", f"{m['injected']} / {m['matched']} / {m['late']}",
+             "all in 0.5 s"),
             ("false fault events on the show [per minute]", f"{m['false_alarms']} [{per_min:.1f}]", "0")]
     if "fault_free" in result:
         ff = result["fault_free"]
@@ -148,7 +152,8 @@ def main():
     if args.space:
         config.cluster.space = args.space
 
-    result = {"machine": platform.node(), "device": args.device, "config": config.to_dict(), "show": show_case(args, config)}
+    result = {"machine": platform.node(), "device": args.device, "config": config.to_dict(),
+              "show": show_case(args, config)}
     if args.only == "all":
         result["rmse_m"] = {"100": rmse_case(100.0, args, config), "200": rmse_case(200.0, args, config)}
         result["close_pair_50m"] = close_pair_case(args, config)
@@ -174,8 +179,8 @@ def main():
     print(f"\n{'injected fault':24s} {'returns 0.5 s / 2 s':20s} {'reported as':12s} latency")
     for f in s["fault_report"]["faults"]:
         lat = "missed" if f["latency_s"] is None else f"{f['latency_s']:+.2f} s"
-        print(f"{f['kind'] + ' @ ' + format(f['time_s'], '.2f') + ' s':24s} {f['returns_0.5s']:>6d} / {f['returns_2s']:<11d}"
-              f" {str(f['reported_as']):12s} {lat}")
+        fault = f"{f['kind']} @ {f['time_s']:.2f} s"
+        print(f"{fault:24s} {f['returns_0.5s']:>6d} / {f['returns_2s']:<11d} {str(f['reported_as']):12s} {lat}")
     for e in s["fault_report"]["false_events"] + result.get("fault_free", {}).get("events", []):
         print(f"  false: {e['time_s']:.1f} s {e['kind']} track {e['track_id']}: {e['detail']}")
     if args.json:

@@ -85,7 +85,9 @@ def evaluate(args) -> dict:
             row["points"][f"{lo}-{hi - 1}" if hi else f"{lo}+"] = {
                 "share": float(m.sum() / max(sel.sum(), 1)), "nn": acc(pred, m), "size_and_reflectivity": acc(exact, m),
                 "reflectivity_only": acc(refl_only, m),
-                "lateral_extent_m": {g: (round(float(np.median(extent[s])), 3) if s.any() else None) for g, s in groups.items()},
+                "lateral_extent_m": {
+                    g: (round(float(np.median(extent[s])), 3) if s.any() else None) for g, s in groups.items()
+                },
             }
         out[str(k)] = row
     return out
@@ -103,10 +105,12 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     res = evaluate(args)
     pct = lambda v: "    -" if v is None else f"{100 * v:5.1f}"  # noqa: E731
-    print(f"far band {args.near:.0f}-{args.far:.0f} m, seed {args.seed}, {args.scenes} scenes ({platform.processor() or platform.machine()})")
+    cpu = platform.processor() or platform.machine()
+    print(f"far band {args.near:.0f}-{args.far:.0f} m, seed {args.seed}, {args.scenes} scenes ({cpu})")
     print("frames points   share    NN  size+refl  refl   lateral extent [m]: drone / bird<=0.6 / bird>0.6")
     for k, row in res.items():
-        print(f"{k:>6} all     {row['samples']:5d} {pct(row['nn'])}  {pct(row['size_and_reflectivity'])}    {pct(row['reflectivity_only'])}")
+        print(f"{k:>6} all     {row['samples']:5d} {pct(row['nn'])}  {pct(row['size_and_reflectivity'])}    "
+              f"{pct(row['reflectivity_only'])}")
         for band, b in row["points"].items():
             e = b["lateral_extent_m"]
             print(f"{'':>6} {band:7s} {pct(b['share'])} {pct(b['nn'])}  {pct(b['size_and_reflectivity'])}    "

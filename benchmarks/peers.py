@@ -146,7 +146,8 @@ def numpy_cluster_rows(points, reflectivity, offset_s, labels) -> dict:
     d = pts - np.repeat(centroid, count, axis=0)
     cov = np.add.reduceat(d[:, :, None] * d[:, None, :], starts, axis=0) / count[:, None, None]
     with np.errstate(invalid="ignore"):
-        refl_mean = np.add.reduceat(np.nan_to_num(refl), starts) / np.maximum(np.add.reduceat(~np.isnan(refl), starts), 1)
+        refl_count = np.add.reduceat(~np.isnan(refl), starts)
+        refl_mean = np.add.reduceat(np.nan_to_num(refl), starts) / np.maximum(refl_count, 1)
     return {
         "count": count,
         "centroid": centroid,
@@ -303,7 +304,9 @@ class BruteForceDBSCAN:
             vox = torch.zeros((m, 3), dtype=torch.float64, device=self.device).index_add_(0, inv, p.double())
             vox = (vox / cnt[:, None]).float()
             valid = ~torch.isnan(r)
-            rs = torch.zeros(m, dtype=torch.float64, device=self.device).index_add_(0, inv, torch.where(valid, r, 0).double())
+            rs = torch.zeros(m, dtype=torch.float64, device=self.device).index_add_(
+                0, inv, torch.where(valid, r, 0).double()
+            )
             rn = torch.zeros(m, dtype=torch.float64, device=self.device).index_add_(0, inv, valid.double())
             vrefl = (rs / rn).float()
             voffs = torch.full((m,), float("inf"), device=self.device).scatter_reduce_(0, inv, o, reduce="amin")
@@ -320,8 +323,10 @@ class BruteForceDBSCAN:
         count = torch.zeros(c, dtype=torch.int64, device=self.device).index_add_(0, ls, torch.ones_like(ls))
         centroid = torch.zeros((c, 3), dtype=torch.float64, device=self.device).index_add_(0, ls, pts) / count[:, None]
         idx3 = ls[:, None].expand(-1, 3)
-        bmin = torch.full((c, 3), float("inf"), dtype=torch.float64, device=self.device).scatter_reduce_(0, idx3, pts, "amin")
-        bmax = torch.full((c, 3), -float("inf"), dtype=torch.float64, device=self.device).scatter_reduce_(0, idx3, pts, "amax")
+        bmin = torch.full((c, 3), float("inf"), dtype=torch.float64, device=self.device)
+        bmin = bmin.scatter_reduce_(0, idx3, pts, "amin")
+        bmax = torch.full((c, 3), -float("inf"), dtype=torch.float64, device=self.device)
+        bmax = bmax.scatter_reduce_(0, idx3, pts, "amax")
         d = pts - centroid[ls]
         cov = torch.zeros((c, 9), dtype=torch.float64, device=self.device).index_add_(
             0, ls, (d[:, :, None] * d[:, None, :]).reshape(-1, 9)
@@ -336,7 +341,8 @@ class BruteForceDBSCAN:
             **self._return_rows(vrefl[sel].double(), voffs[sel].double(), ls, c),
         }
         t3 = time.perf_counter()
-        timings.update(downsample=(t1 - t0) * 1e3, cluster=(t2 - t1) * 1e3, reduce=(t3 - t2) * 1e3, total=(t3 - t0) * 1e3)
+        timings.update(downsample=(t1 - t0) * 1e3, cluster=(t2 - t1) * 1e3, reduce=(t3 - t2) * 1e3,
+                       total=(t3 - t0) * 1e3)
         return PeerResult(points=vox.cpu().numpy(), labels=labels, clusters=rows, timings_ms=timings)
 
     def _return_rows(self, refl, offs, ls, c: int) -> dict:

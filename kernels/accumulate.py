@@ -255,7 +255,9 @@ def match_predecessors(
         d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
         a = cand_age[k]
         j = cand_idx[k]
-        if d2 < cand_gate2[k] and (a < best_age or (a == best_age and (d2 < best_d2 or (d2 == best_d2 and j < best_idx)))):
+        if d2 < cand_gate2[k] and (
+            a < best_age or (a == best_age and (d2 < best_d2 or (d2 == best_d2 and j < best_idx)))
+        ):
             best_age = a
             best_idx = j
             best_d2 = d2

@@ -77,5 +77,7 @@ def resolve_device(device=None, like=None) -> str:
     if name != "cpu" and not (name.startswith("cuda:") and name[5:].isdigit()):
         raise InputError(f"device: unknown device {device!r} (use 'cpu' or 'cuda:N')")
     if name.startswith("cuda") and name not in {str(d) for d in wp.get_cuda_devices()}:
-        raise InputError(f"device: {name} is not available on this machine (CUDA devices: {wp.get_cuda_device_count()})")
+        raise InputError(
+            f"device: {name} is not available on this machine (CUDA devices: {wp.get_cuda_device_count()})"
+        )
     return name

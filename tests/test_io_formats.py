@@ -66,7 +66,8 @@ def test_las_writer_roundtrip(tmp_path, rng):
               for i in range(3)]
     path = write_frames(frames, tmp_path / "out.las", fmt="las")
     las = laspy.read(str(path))  # independent reader
-    np.testing.assert_allclose(np.stack([las.x, las.y, las.z], 1), np.concatenate([f.points for f in frames]), atol=1e-4)
+    np.testing.assert_allclose(np.stack([las.x, las.y, las.z], 1), np.concatenate([f.points for f in frames]),
+                               atol=1e-4)
     back = list(read_frames(path))
     assert len(back) == 3
     for a, b in zip(frames, back):
@@ -151,8 +152,8 @@ def test_npy_npz_csv(tmp_path, rng):
     frames = list(read_frames(tmp_path / "a.npz"))
     assert [f.time_s for f in frames] == [5.0, 5.1]
     np.testing.assert_allclose(frames[1].reflectivity, refl[1], rtol=1e-6)
-    rows = ["x,y,z,intensity,t,frame"] + [f"{a},{b},{c},{i},{t},{k}" for (a, b, c), i, t, k in
-                                          zip(xyz[7:].tolist(), range(93), np.linspace(0, 0.09, 93), [0] * 50 + [1] * 43)]
+    columns = zip(xyz[7:].tolist(), range(93), np.linspace(0, 0.09, 93), [0] * 50 + [1] * 43)
+    rows = ["x,y,z,intensity,t,frame"] + [f"{a},{b},{c},{i},{t},{k}" for (a, b, c), i, t, k in columns]
     (tmp_path / "a.csv").write_text("\n".join(rows) + "\n")
     frames = list(read_frames(tmp_path / "a.csv"))
     assert [f.point_count for f in frames] == [50, 43]

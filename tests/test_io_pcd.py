@@ -70,7 +70,8 @@ def records(xyz, inten, t):
     return rec
 
 
-FIELDS = (["x", "y", "z", "_", "intensity", "t"], [4, 4, 4, 1, 1, 4], ["F", "F", "F", "U", "U", "F"], [1, 1, 1, 3, 1, 1])
+FIELDS = (["x", "y", "z", "_", "intensity", "t"], [4, 4, 4, 1, 1, 4], ["F", "F", "F", "U", "U", "F"],
+          [1, 1, 1, 3, 1, 1])
 
 
 def check(frame, xyz, inten, t):

@@ -61,7 +61,8 @@ def test_run_on_pcd_folder_tracks_each_object(pcd_folder, tmp_path):
     for name in ("detections.csv", "tracks.csv", "faults.csv", "summary.json", "config.toml", "trajectories.csv"):
         assert (out / name).is_file(), name
     rows = _read_csv(out / "tracks.csv")
-    assert rows and list(rows[0]) == ["time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points"]
+    assert rows and list(rows[0]) == ["time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score",
+                                      "points"]
     last = [r for r in rows if int(r["frame"]) == FRAMES - 1]
     assert len(last) == 3
     truth_last = STARTS + VELOCITIES * (FRAMES - 1) * PERIOD
@@ -117,7 +118,8 @@ def test_run_unknown_scenario_parameter(tmp_path, capsys):
 
 def test_demo_small_show_writes_outputs_with_truth_metrics(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["demo", "--drones", "30", "--birds", "2", "--seconds", "1.5", "--out", str(out), "--device", "cpu"]) == 0
+    assert main(["demo", "--drones", "30", "--birds", "2", "--seconds", "1.5", "--out", str(out),
+                 "--device", "cpu"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 15
     for key in ("mota", "motp", "idf1", "id_switches", "hota"):
@@ -137,13 +139,15 @@ def test_demo_rejects_bad_values(tmp_path, capsys):
 def test_run_writes_a_rerun_recording(pcd_folder, tmp_path):
     pytest.importorskip("rerun")
     rrd = tmp_path / "run.rrd"
-    assert main(["run", str(pcd_folder), "--out", str(tmp_path / "o"), "--quiet", "--no-report", "--device", "cpu", "--rerun", str(rrd)]) == 0
+    assert main(["run", str(pcd_folder), "--out", str(tmp_path / "o"), "--quiet", "--no-report", "--device", "cpu",
+                 "--rerun", str(rrd)]) == 0
     assert rrd.stat().st_size > 1000
 
 
 def test_simulate_then_run_scores_against_the_recorded_truth(tmp_path):
     rec, out = tmp_path / "rec", tmp_path / "out"
-    assert main(["simulate", "--drones", "30", "--birds", "2", "--seconds", "1.5", "--out", str(rec), "--device", "cpu", "--quiet"]) == 0
+    assert main(["simulate", "--drones", "30", "--birds", "2", "--seconds", "1.5", "--out", str(rec),
+                 "--device", "cpu", "--quiet"]) == 0
     assert main(["run", str(rec), "--out", str(out), "--device", "cpu", "--quiet", "--no-report"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 15 and summary["input"].startswith("simulated recording")

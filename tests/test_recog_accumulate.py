@@ -87,7 +87,8 @@ def test_association_gate_and_noise(device, rng):
     # noise points (label -1) are never gathered
     pts2, refl2, labels2 = _frame(rng, np.array([[60.0, 5.0, 5]]), [4])
     noise = rng.uniform(0, 1, (3, 3)).astype(np.float32)
-    out = acc.update(detection(np.r_[pts2, noise], np.r_[refl2, [1, 2, 3]].astype(np.float32), np.r_[labels2, [-1, -1, -1]], device=device), 0.1)
+    refl3 = np.r_[refl2, [1, 2, 3]].astype(np.float32)
+    out = acc.update(detection(np.r_[pts2, noise], refl3, np.r_[labels2, [-1, -1, -1]], device=device), 0.1)
     assert out.frames.tolist() == [1] and out.point_total.tolist() == [4]
 
 
@@ -122,11 +123,15 @@ def test_bad_input(device):
     with pytest.raises(InputError, match="accumulate.frames"):
         Accumulator.from_config(AccumulateConfig(frames=(1, 3)), device=device)
     acc = Accumulator.from_config(AccumulateConfig(), device=device)
+    def zeros(points: int, labels: int):
+        return detection(np.zeros((points, 3), np.float32), np.zeros(points, np.float32), np.zeros(labels, np.int32),
+                         device=device)
+
     with pytest.raises(InputError, match="labels"):
-        acc.update(detection(np.zeros((3, 3), np.float32), np.zeros(3, np.float32), np.zeros(2, np.int32), device=device), 0.0)
+        acc.update(zeros(3, 2), 0.0)
     with pytest.raises(InputError, match="frames must be"):
-        acc.update(detection(np.zeros((3, 3), np.float32), np.zeros(3, np.float32), np.zeros(3, np.int32), device=device), 0.0, frames=11)
-    empty = acc.update(detection(np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32), device=device), 1.0)
+        acc.update(zeros(3, 3), 0.0, frames=11)
+    empty = acc.update(zeros(0, 0), 1.0)
     assert len(empty) == 0
 
 
@@ -135,7 +140,8 @@ def test_a_missed_frame_does_not_break_the_chain(device, rng):
     acc = Accumulator.from_config(AccumulateConfig(range_edges_m=(), frames=(5,)), device=device)
     for f in range(5):
         c = np.array([[220.0, 2.0 * 0.1 * f, 30.0]])
-        frame = _frame(rng, c, [3]) if f != 2 else (np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32))
+        empty = (np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32))
+        frame = _frame(rng, c, [3]) if f != 2 else empty
         out = acc.update(detection(*frame, device=device), 0.1 * f)
     assert out.frames.tolist() == [4] and out.point_total.tolist() == [12]
     np.testing.assert_allclose(out.velocity[0], [0, 2.0, 0], atol=0.6)
@@ -146,11 +152,14 @@ def test_motion_compensation_within_a_frame(device):
     rng = np.random.default_rng(3)
     spreads = {}
     for mc in (False, True):
-        acc = Accumulator.from_config(AccumulateConfig(range_edges_m=(), frames=(1,), motion_compensation=mc), device=device)
+        acc = Accumulator.from_config(AccumulateConfig(range_edges_m=(), frames=(1,), motion_compensation=mc),
+                                      device=device)
         for f in range(6):
             offsets = rng.uniform(0, 0.1, 40).astype(np.float32)
             pts = np.c_[np.full(40, 90.0), 20.0 * (0.1 * f + offsets), np.full(40, 15.0)] + rng.normal(0, 0.03, (40, 3))
-            out = acc.update(detection(None, pts.astype(np.float32), np.full(40, 30, np.float32), offsets, np.zeros(40, np.int32), device=device), 0.1 * f)
+            refl = np.full(40, 30, np.float32)
+            frame = detection(None, pts.astype(np.float32), refl, offsets, np.zeros(40, np.int32), device=device)
+            out = acc.update(frame, 0.1 * f)
         p = out.numpy_points()[0, : out.counts[0], :3]
         spreads[mc] = p[:, 1].std()
     assert spreads[False] > 0.5  # uniform over 2 m
@@ -175,7 +184,8 @@ class _ReferenceAccumulator:
             self.history = []
         k = int(labels.max()) + 1 if len(labels) else 0
         members = [np.flatnonzero(labels == c) for c in range(k)]
-        cen = np.array([pts[m].astype(np.float64).mean(axis=0) if len(m) else np.zeros(3) for m in members]).reshape(k, 3)
+        cen = np.array([pts[m].astype(np.float64).mean(axis=0) if len(m) else np.zeros(3) for m in members])
+        cen = cen.reshape(k, 3)
         parent = [None] * k  # (age, index)
         for age in range(1, len(self.history) + 1):
             past = self.history[-age]
@@ -217,7 +227,8 @@ class _ReferenceAccumulator:
         for c in range(k):
             steps = chain(c, want[c])
             v = cur["vel"][c] if cfg.motion_compensation else np.zeros(3)
-            sets = [hist[-1 - a]["pts"][i] + v * (t - hist[-1 - a]["t"]) - v * hist[-1 - a]["offs"][i][:, None] for a, i in steps]
+            sets = [hist[-1 - a]["pts"][i] + v * (t - hist[-1 - a]["t"]) - v * hist[-1 - a]["offs"][i][:, None]
+                    for a, i in steps]
             p = np.concatenate(sets)
             r = np.concatenate([hist[-1 - a]["refl"][i] for a, i in steps])
             out["frames"].append(len(steps))
@@ -283,7 +294,8 @@ def test_association_kernel_matches_kdtree(device):
     queries = np.r_[cand[:2000] + rng.normal(0, 0.8, (2000, 3)), rng.uniform(-50, 350, (500, 3))]
     for t, centres in ((0.0, cand), (0.1, queries)):
         # one point per cluster: the centroid is the point (float32)
-        acc.update(detection(centres.astype(np.float32), np.zeros(len(centres), np.float32), np.arange(len(centres)), device=device), t)
+        acc.update(detection(centres.astype(np.float32), np.zeros(len(centres), np.float32), np.arange(len(centres)),
+                             device=device), t)
     got, age = acc.predecessors()
     c32, q32 = cand.astype(np.float32).astype(np.float64), queries.astype(np.float32).astype(np.float64)
     dist, want = cKDTree(c32).query(q32, distance_upper_bound=1.5)

@@ -118,5 +118,6 @@ def test_network_descriptors_of_a_known_cluster():
     x, mask, has = prepare_points(t(s.points), t(s.centroid), t(s.counts))
     d = global_descriptors(x, mask, has, t(s.point_total), t(s.range_m), t(s.frames), t(s.velocity), t(s.centroid))
     named = dict(zip(DESCRIPTOR_NAMES, d[0].tolist()))
-    assert all(named[k] == 0.0 for k in ("refl_mean", "refl_std", "refl_max", "refl_min", "refl_median", "has_reflectivity"))
+    reflectivity = ("refl_mean", "refl_std", "refl_max", "refl_min", "refl_median", "has_reflectivity")
+    assert all(named[k] == 0.0 for k in reflectivity)
     assert torch.isfinite(d).all()

@@ -30,7 +30,8 @@ def _synthetic(rng, count):
         labels.append(bird)
     s = pad_point_sets(sets, 64)
     n = len(labels)
-    return Dataset(s, np.array(labels), np.zeros(n, np.float32), np.zeros(n, np.float32), np.zeros(n, np.int32), np.ones(n, np.int32))
+    return Dataset(s, np.array(labels), np.zeros(n, np.float32), np.zeros(n, np.float32), np.zeros(n, np.int32),
+                   np.ones(n, np.int32))
 
 
 def test_a_few_training_steps_lower_the_loss(rng):
@@ -91,8 +92,8 @@ def test_commands_refuse_bad_options(tmp_path):
         eval_classifier(weights=None, json=tmp_path / "e.json", scenes=1, targets=1, seed=5, train_scenes=1,
                         segment="voxels", downsampling=False, device="cpu")
     with pytest.raises(InputError, match="scenes"):
-        train(out=tmp_path, scenes=0, targets=1, epochs=1, seed=0, alpha_features=False, init=None, threads=0, device="cpu",
-              widths="8,16", hidden=8)
+        train(out=tmp_path, scenes=0, targets=1, epochs=1, seed=0, alpha_features=False, init=None, threads=0,
+              device="cpu", widths="8,16", hidden=8)
 
 
 _NO_CLI = """
@@ -115,13 +116,15 @@ def test_headless_training_entry_point(tmp_path):
     import subprocess
     import sys
 
-    args = ["--out", str(tmp_path), "--scenes", "1", "--targets", "3", "--epochs", "1", "--widths", "8,16", "--hidden", "8"]
+    args = ["--out", str(tmp_path), "--scenes", "1", "--targets", "3", "--epochs", "1", "--widths", "8,16",
+            "--hidden", "8"]
     run = subprocess.run([sys.executable, "-c", _NO_CLI, *args], capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-2000:]
     assert "wrote" in run.stdout
     clf = Classifier.load(tmp_path / "pointnet.safetensors")
     assert clf.meta["train_scenes"] == 1 and clf.meta["widths"] == [8, 16] and clf.meta["train_seeds"] == [0]
-    bad = subprocess.run([sys.executable, "-c", _NO_CLI, "--out", str(tmp_path), "--scenes", "0"], capture_output=True, text=True)
+    bad = subprocess.run([sys.executable, "-c", _NO_CLI, "--out", str(tmp_path), "--scenes", "0"],
+                         capture_output=True, text=True)
     assert bad.returncode == 2 and "scenes" in bad.stderr
 
 
@@ -175,7 +178,8 @@ def test_band_report_scores_each_band_like_counting_by_hand(rng):
     for band, (lo, hi) in POINT_BANDS.items():
         sel = known & (samples.point_total >= lo) & (samples.point_total < hi)
         assert report["points"][band] == pytest.approx((pred[sel] == data.label[sel]).mean())
-        assert report["detail"]["points"][band]["unknown"] == int(((samples.point_total >= lo) & (samples.point_total < hi) & ~known).sum())
+        in_band = (samples.point_total >= lo) & (samples.point_total < hi)
+        assert report["detail"]["points"][band]["unknown"] == int((in_band & ~known).sum())
     far = known & (samples.range_m >= 100) & (samples.range_m < 200) & (data.frames_wanted == 10)
     assert report["range_by_frames"]["10"]["100-200"] == pytest.approx((pred[far] == data.label[far]).mean())
 
@@ -216,14 +220,15 @@ def test_eval_classifier_reports_motion_compensation(tmp_path):
     from liswarm.cli import main
 
     out = tmp_path / "e.json"
-    args = ["eval-classifier", "--json", str(out), "--scenes", "1", "--targets", "6", "--train-scenes", "1", "--seed", "5",
-            "--no-downsampling"]
+    args = ["eval-classifier", "--json", str(out), "--scenes", "1", "--targets", "6", "--train-scenes", "1",
+            "--seed", "5", "--no-downsampling"]
     assert main(args) == 0
     res = json.loads(out.read_text())
     m = res["motion_compensation"]
     assert m["with"] == res["nn"]["overall"] and m["without"] == m["report"]["overall"]
     assert m["gain_points"] == pytest.approx(100 * (m["with"] - m["without"]))
-    assert set(m["along_heading_m"]) == {"static", "0-5", "5-10", "10-20"} and m["along_heading_m"]["static"]["with"] is None
+    assert set(m["along_heading_m"]) == {"static", "0-5", "5-10", "10-20"}
+    assert m["along_heading_m"]["static"]["with"] is None
     assert m["plain_weights"] == "the weights under test"
     assert main(args + ["--plain-weights", str(tmp_path / "missing.safetensors")]) == 2
 

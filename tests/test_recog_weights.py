@@ -102,7 +102,9 @@ def test_foreign_safetensors_files(tmp_path):
     (tmp_path / "w.json").write_text("{not json")
     with pytest.raises(InputError, match="not valid JSON"):
         Classifier.load(path)
-    (tmp_path / "w.json").write_text(json.dumps(dict(META, format="liswarm-pointnet", version=1, classes=["cat", "dog"])))
+    (tmp_path / "w.json").write_text(
+        json.dumps(dict(META, format="liswarm-pointnet", version=1, classes=["cat", "dog"]))
+    )
     with pytest.raises(InputError, match="classes"):
         Classifier.load(path)
 

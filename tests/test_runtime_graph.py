@@ -104,7 +104,8 @@ def test_graph_cache_replays_with_new_values_and_recaptures_per_key(device):
 
     def work():
         wp.launch(_zero_counter, dim=1, outputs=[high], device=device)
-        wp.launch(_shift_and_count, dim=16, inputs=[a, n, wp.vec3(0.0, 0.0, 1.0), 0.5], outputs=[out, high], device=device)
+        wp.launch(_shift_and_count, dim=16, inputs=[a, n, wp.vec3(0.0, 0.0, 1.0), 0.5], outputs=[out, high],
+                  device=device)
 
     rng = np.random.default_rng(1)
     for _ in range(3):

@@ -267,7 +267,8 @@ def test_consumer_stopping_early_stops_threads(device):
         t.ident not in before and t.name.startswith("liswarm-") and t.is_alive() for t in threading.enumerate()
     ):
         time.sleep(0.05)
-    assert not any(t.ident not in before and t.name.startswith("liswarm-") for t in threading.enumerate() if t.is_alive())
+    alive = [t for t in threading.enumerate() if t.is_alive()]
+    assert not any(t.ident not in before and t.name.startswith("liswarm-") for t in alive)
     assert runner.ring.free_count == runner.ring_size
 
 

@@ -31,7 +31,8 @@ def test_simulate_cli_writes_expected_files(tmp_path):
     assert {"drone", "bird", "debris"} >= kinds >= {"drone", "bird"}
     assert len(objects) >= 44
     assert {int(r["frame"]) for r in truth} == {0, 1, 2}
-    assert set(truth[0]) == {"frame", "time_s", "object_id", "kind", "x", "y", "z", "vx", "vy", "vz", "in_fov", "points"}
+    assert set(truth[0]) == {"frame", "time_s", "object_id", "kind", "x", "y", "z", "vx", "vy", "vz", "in_fov",
+                             "points"}
     faults = _rows(out / "faults.csv")
     assert {r["kind"] for r in faults} == {"fall", "drift", "freeze", "propeller"}
     plan = np.load(out / "plan.npz")

@@ -137,7 +137,8 @@ def test_faults_move_drones_as_described():
     np.testing.assert_allclose(p0, p1)
     assert np.linalg.norm(sim.plan.positions(f.time_s + 1.0)[f.object_id] - p1[0]) > 0.05
     f = kinds["drift"]
-    gaps = [np.linalg.norm(sim.positions_at([f.object_id], f.time_s + dt)[0] - sim.plan.positions(f.time_s + dt)[f.object_id])
+    gaps = [np.linalg.norm(sim.positions_at([f.object_id], f.time_s + dt)[0]
+                           - sim.plan.positions(f.time_s + dt)[f.object_id])
             for dt in (0.5, 1.0, 2.0)]
     assert gaps[0] < gaps[1] < gaps[2] and gaps[2] == pytest.approx(2 * gaps[1], rel=0.05)
     f = kinds["propeller"]

@@ -35,7 +35,8 @@ def _load(path: Path, **kw):
 
 def _cloud_from_columns(path, arr: np.ndarray) -> Cloud:
     if arr.dtype.kind not in "fiu" or arr.ndim != 2 or arr.shape[1] < 3:
-        raise bad(path, "", f"expected a numeric [N, >=3] array (x y z [intensity [time]]), got {arr.dtype} {list(arr.shape)}")
+        raise bad(path, "", f"expected a numeric [N, >=3] array (x y z [intensity [time]]), "
+                            f"got {arr.dtype} {list(arr.shape)}")
     refl = arr[:, 3].astype(np.float32) if arr.shape[1] >= 4 else None
     if arr.shape[1] >= 5:
         offs, start = split_time_field(arr[:, 4].astype(np.float64), integer_ns=False)
@@ -79,7 +80,8 @@ def _npz_clouds_unchecked(path: Path) -> list[Cloud]:
         if pts.ndim == 2:
             pts = pts[None]
         if pts.ndim != 3 or pts.shape[-1] != 3 or pts.dtype.kind not in "fiu":
-            raise bad(path, "points", f"expected numeric [N, 3] or [F, N, 3], got {pts.dtype} {list(z['points'].shape)}")
+            raise bad(path, "points",
+                      f"expected numeric [N, 3] or [F, N, 3], got {pts.dtype} {list(z['points'].shape)}")
         lead = pts.shape[:2]
 
         def opt(names):

@@ -3,8 +3,9 @@
 Intensity: LAS stores 16 bits. liswarm writes the Livox 0-255 reflectivity unchanged (as
 Livox's own LAS export does); on reading, a file whose intensities fit 0-255 in its first
 chunk is taken as that scale, otherwise 16-bit values are scaled by 255/65535. Every LAS point
-has an intensity (0 when unknown), so LAS reflectivity is never NaN; NaN is written as 0. With ``gps_time`` (point formats 1, 3, 5-10) points are regrouped
-into frames of ``frame_period_s`` by time; without it the file is one frame.
+has an intensity (0 when unknown), so LAS reflectivity is never NaN; NaN is written as 0.
+With ``gps_time`` (point formats 1, 3, 5-10) points are regrouped into frames of
+``frame_period_s`` by time; without it the file is one frame.
 """
 
 from __future__ import annotations

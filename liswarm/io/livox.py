@@ -444,7 +444,8 @@ def _chunks(path: Path, *, extrinsics: bool) -> Iterator[Chunk]:
             any_points = True
             yield chunk
     if not any_points:
-        raise bad(path, f"byte {header.data_offset}", "no point packages after the device info (empty or truncated file)")
+        raise bad(path, f"byte {header.data_offset}",
+                  "no point packages after the device info (empty or truncated file)")
 
 
 def read_livox(path, *, frame_period_s: float = 0.1, extrinsics: bool = True) -> Iterator[Frame]:

@@ -33,7 +33,8 @@ def load_ply(path) -> Cloud:
     lower = {n.lower(): n for n in vert.dtype.names}
     missing = [a for a in "xyz" if a not in lower]
     if missing:
-        raise bad(path, "header", f"vertex has no {'/'.join(missing)} property (properties: {' '.join(vert.dtype.names)})")
+        raise bad(path, "header",
+                  f"vertex has no {'/'.join(missing)} property (properties: {' '.join(vert.dtype.names)})")
     xyz = np.stack([np.asarray(vert[lower[a]], np.float64) for a in "xyz"], axis=1)
     refl = next((np.asarray(vert[lower[k]], np.float32) for k in _INTENSITY if k in lower), None)
     t = next((np.asarray(vert[lower[k]]) for k in _TIME if k in lower), None)

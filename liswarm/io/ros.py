@@ -73,7 +73,10 @@ def _pointcloud2(msg, where: str) -> tuple[np.ndarray, np.ndarray | None, np.nda
             continue
         code = _PF_TYPES[f.datatype]
         names.append(f.name)
-        formats.append((code if code[-1] == "1" else endian + code) if int(f.count) <= 1 else (endian + code, (int(f.count),)))
+        if int(f.count) <= 1:
+            formats.append(code if code[-1] == "1" else endian + code)
+        else:
+            formats.append((endian + code, (int(f.count),)))
         offsets.append(int(f.offset))
     try:
         dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": step})
@@ -171,7 +174,10 @@ def _decode(reader, conn, ts_ns: int, raw, ros1: bool, where: str):
             rec["offset_time"] = rec["offset_time"].astype(np.uint32) if len(pts) else np.zeros(0, np.uint32)
         else:
             timebase, rec = parsed
-        xyz = np.stack([np.asarray(rec[a], np.float32) for a in "xyz"], axis=1) if len(rec["x"]) else np.zeros((0, 3), np.float32)
+        if len(rec["x"]):
+            xyz = np.stack([np.asarray(rec[a], np.float32) for a in "xyz"], axis=1)
+        else:
+            xyz = np.zeros((0, 3), np.float32)
         refl = np.asarray(rec["reflectivity"], np.float32)
         times = (timebase + np.asarray(rec["offset_time"], np.float64)) * 1e-9
         start = timebase * 1e-9 if timebase else ts_ns * 1e-9
@@ -213,8 +219,8 @@ def read_rosbag(path, *, frame_period_s: float = 0.1, topics: Iterable[str] | No
                  and (wanted is None or c.topic in wanted)]
         if not conns:
             found = sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})
-            raise bad(path, "", f"no PointCloud2 or Livox CustomMsg topic{' of ' + str(sorted(wanted)) if wanted else ''} "
-                                f"(topics: {', '.join(found) or 'none'})")
+            of = f" of {sorted(wanted)}" if wanted else ""
+            raise bad(path, "", f"no PointCloud2 or Livox CustomMsg topic{of} (topics: {', '.join(found) or 'none'})")
         yield from _group(_messages(reader, conns, path, ros1), frame_period_s, str(path))
     finally:
         try:
@@ -241,7 +247,8 @@ def _messages(reader, conns, path, ros1):
         except InputError:
             raise
         except Exception as err:
-            raise bad(path, f"{where} on {conn.topic}", f"cannot decode {conn.msgtype}: {type(err).__name__}: {err}") from None
+            raise bad(path, f"{where} on {conn.topic}",
+                      f"cannot decode {conn.msgtype}: {type(err).__name__}: {err}") from None
 
 
 def _group(messages, period: float, source: str) -> Iterator[Frame]:
@@ -325,7 +332,8 @@ def write_ros2_bag(path, frames: Iterable[Frame], *, topic: str = "/livox/points
     PointField = store.types["sensor_msgs/msg/PointField"]
     Header = store.types["std_msgs/msg/Header"]
     Time = store.types["builtin_interfaces/msg/Time"]
-    fields = [PointField(name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate(("x", "y", "z", "intensity", "t"))]
+    names = ("x", "y", "z", "intensity", "t")
+    fields = [PointField(name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate(names)]
     plugin = {"sqlite3": rosbag2.StoragePlugin.SQLITE3, "mcap": rosbag2.StoragePlugin.MCAP}.get(storage)
     if plugin is None:
         raise InputError(f"storage: unknown ROS2 storage {storage!r} (valid: sqlite3, mcap)")
