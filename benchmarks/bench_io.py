@@ -49,7 +49,7 @@ def count_points(path, **kw) -> int:
     return sum(f.point_count for f in read_frames(path, **kw))
 
 
-def main() -> None:
+def _parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=4_000_000)
     ap.add_argument("--per-frame", type=int, default=20_000)
@@ -57,88 +57,123 @@ def main() -> None:
     ap.add_argument("--device", default="cpu", help="recorded only: readers parse files on the host")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--formats", default="lvx2,pcd,pcd_compressed,las,laz,ros2,npy")
-    args = ap.parse_args()
-    rng = np.random.default_rng(0)
-    frames = sweeps(args.points, args.per_frame, rng)
-    n = sum(f.point_count for f in frames)
-    wanted = args.formats.split(",")
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
+    return ap.parse_args()
 
-        def add(fmt, what, timing, points, path=None):
-            seconds, cpu = timing
-            size = (sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file()) if Path(path).is_dir()
-                    else Path(path).stat().st_size) if path else 0
-            rows.append({"format": fmt, "reader": what, "points": points, "seconds": seconds, "cpu_seconds": cpu,
-                         "points_per_s": points / seconds, "points_per_cpu_s": points / max(cpu, 1e-9),
-                         "MB_per_s": size / seconds / 1e6 if size else None})
 
-        if "lvx2" in wanted:
-            path = write_frames(frames, tmp / "rec.lvx2", fmt="lvx2")
-            raw = path.read_bytes()
-            add("lvx2", "memcpy baseline", best(lambda: np.frombuffer(raw, np.uint8).copy(), args.repeat), n, path)
-            got = count_points(path)
-            add("lvx2", "liswarm.io", best(lambda: count_points(path), args.repeat), got, path)
-        if "pcd" in wanted:
-            folder = write_frames(frames, tmp / "pcd", fmt="pcd")
-            add("pcd binary", "liswarm.io", best(lambda: count_points(folder), args.repeat), n, folder)
-            try:
-                import pypcd4
+class _Rows(list):
+    """The table's rows, one per (format, reader) timing."""
 
-                files = sorted(folder.iterdir())
-                add("pcd binary", "pypcd4 baseline",
-                    best(lambda: [pypcd4.PointCloud.from_path(str(p)).numpy() for p in files], args.repeat), n, folder)
-            except ImportError:
-                pass
-        if "pcd_compressed" in wanted:
-            try:
-                import pypcd4
+    def add(self, fmt, what, timing, points, path=None):
+        seconds, cpu = timing
+        size = (sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file()) if Path(path).is_dir()
+                else Path(path).stat().st_size) if path else 0
+        self.append({"format": fmt, "reader": what, "points": points, "seconds": seconds, "cpu_seconds": cpu,
+                     "points_per_s": points / seconds, "points_per_cpu_s": points / max(cpu, 1e-9),
+                     "MB_per_s": size / seconds / 1e6 if size else None})
 
-                folder = tmp / "pcdc"
-                folder.mkdir()
-                for i, f in enumerate(frames):
-                    arr = np.column_stack([f.points, f.reflectivity, f.offset_s])
-                    pypcd4.PointCloud.from_points(arr, ("x", "y", "z", "intensity", "t"), (np.float32,) * 5).save(
-                        str(folder / f"frame_{i:06d}.pcd"), encoding=pypcd4.Encoding.BINARY_COMPRESSED)
-                add("pcd binary_compressed", "liswarm.io", best(lambda: count_points(folder), args.repeat), n, folder)
-                files = sorted(folder.iterdir())
-                add("pcd binary_compressed", "pypcd4 baseline",
-                    best(lambda: [pypcd4.PointCloud.from_path(str(p)).numpy() for p in files], args.repeat), n, folder)
-            except ImportError:
-                pass
-        for fmt in ("las", "laz"):
-            if fmt in wanted:
-                import laspy
 
-                path = write_frames(frames, tmp / f"rec.{fmt}", fmt=fmt)
-                add(fmt, "liswarm.io", best(lambda: count_points(path), args.repeat), n, path)
-                add(fmt, "laspy.read baseline", best(lambda: laspy.read(str(path)).xyz, args.repeat), n, path)
-        if "ros2" in wanted:
-            from rosbags.highlevel import AnyReader
-            from rosbags.typesys import Stores, get_typestore
+def _bench_lvx2(rows: _Rows, frames, tmp: Path, n: int, repeat: int) -> None:
+    path = write_frames(frames, tmp / "rec.lvx2", fmt="lvx2")
+    raw = path.read_bytes()
+    rows.add("lvx2", "memcpy baseline", best(lambda: np.frombuffer(raw, np.uint8).copy(), repeat), n, path)
+    got = count_points(path)
+    rows.add("lvx2", "liswarm.io", best(lambda: count_points(path), repeat), got, path)
 
-            sub = frames[: max(1, len(frames) // 4)]
-            path = write_frames(sub, tmp / "bag", fmt="ros2")
-            m = sum(f.point_count for f in sub)
-            add("ros2 bag (PointCloud2)", "liswarm.io", best(lambda: count_points(path), args.repeat), m, path)
 
-            def rosbags_only():
-                with AnyReader([path], default_typestore=get_typestore(Stores.LATEST)) as r:
-                    for c, _, raw in r.messages():
-                        r.deserialize(raw, c.msgtype)
+def _bench_pcd(rows: _Rows, frames, tmp: Path, n: int, repeat: int) -> None:
+    folder = write_frames(frames, tmp / "pcd", fmt="pcd")
+    rows.add("pcd binary", "liswarm.io", best(lambda: count_points(folder), repeat), n, folder)
+    try:
+        import pypcd4
 
-            add("ros2 bag (PointCloud2)", "rosbags deserialize baseline", best(rosbags_only, args.repeat), m, path)
-        if "npy" in wanted:
-            path = tmp / "stack.npy"
-            np.save(path, np.stack([f.points for f in frames]))
-            add("npy stack", "liswarm.io", best(lambda: count_points(path), args.repeat), n, path)
-            add("npy stack", "np.load baseline", best(lambda: np.load(path), args.repeat), n, path)
+        files = sorted(folder.iterdir())
+        rows.add("pcd binary", "pypcd4 baseline",
+                 best(lambda: [pypcd4.PointCloud.from_path(str(p)).numpy() for p in files], repeat), n, folder)
+    except ImportError:
+        pass
+
+
+def _bench_pcd_compressed(rows: _Rows, frames, tmp: Path, n: int, repeat: int) -> None:
+    try:
+        import pypcd4
+
+        folder = tmp / "pcdc"
+        folder.mkdir()
+        for i, f in enumerate(frames):
+            arr = np.column_stack([f.points, f.reflectivity, f.offset_s])
+            pypcd4.PointCloud.from_points(arr, ("x", "y", "z", "intensity", "t"), (np.float32,) * 5).save(
+                str(folder / f"frame_{i:06d}.pcd"), encoding=pypcd4.Encoding.BINARY_COMPRESSED)
+        rows.add("pcd binary_compressed", "liswarm.io", best(lambda: count_points(folder), repeat), n, folder)
+        files = sorted(folder.iterdir())
+        rows.add("pcd binary_compressed", "pypcd4 baseline",
+                 best(lambda: [pypcd4.PointCloud.from_path(str(p)).numpy() for p in files], repeat), n, folder)
+    except ImportError:
+        pass
+
+
+def _bench_las(rows: _Rows, frames, tmp: Path, n: int, repeat: int, fmt: str) -> None:
+    import laspy
+
+    path = write_frames(frames, tmp / f"rec.{fmt}", fmt=fmt)
+    rows.add(fmt, "liswarm.io", best(lambda: count_points(path), repeat), n, path)
+    rows.add(fmt, "laspy.read baseline", best(lambda: laspy.read(str(path)).xyz, repeat), n, path)
+
+
+def _bench_ros2(rows: _Rows, frames, tmp: Path, repeat: int) -> None:
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    sub = frames[: max(1, len(frames) // 4)]
+    path = write_frames(sub, tmp / "bag", fmt="ros2")
+    m = sum(f.point_count for f in sub)
+    rows.add("ros2 bag (PointCloud2)", "liswarm.io", best(lambda: count_points(path), repeat), m, path)
+
+    def rosbags_only():
+        with AnyReader([path], default_typestore=get_typestore(Stores.LATEST)) as r:
+            for c, _, raw in r.messages():
+                r.deserialize(raw, c.msgtype)
+
+    rows.add("ros2 bag (PointCloud2)", "rosbags deserialize baseline", best(rosbags_only, repeat), m, path)
+
+
+def _bench_npy(rows: _Rows, frames, tmp: Path, n: int, repeat: int) -> None:
+    path = tmp / "stack.npy"
+    np.save(path, np.stack([f.points for f in frames]))
+    rows.add("npy stack", "liswarm.io", best(lambda: count_points(path), repeat), n, path)
+    rows.add("npy stack", "np.load baseline", best(lambda: np.load(path), repeat), n, path)
+
+
+def _print_table(rows: _Rows) -> None:
     print(f"{'format':<24} {'reader':<30} {'points':>10} {'wall s':>8} {'Mpts/s':>8} {'Mpts/cpu-s':>10} {'MB/s':>8}")
     for r in rows:
         mb = f"{r['MB_per_s']:8.0f}" if r["MB_per_s"] else "       -"
         print(f"{r['format']:<24} {r['reader']:<30} {r['points']:>10} {r['seconds']:8.3f} "
               f"{r['points_per_s'] / 1e6:8.1f} {r['points_per_cpu_s'] / 1e6:10.1f} {mb}")
+
+
+def main() -> None:
+    args = _parse_args()
+    rng = np.random.default_rng(0)
+    frames = sweeps(args.points, args.per_frame, rng)
+    n = sum(f.point_count for f in frames)
+    wanted = args.formats.split(",")
+    rows = _Rows()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        if "lvx2" in wanted:
+            _bench_lvx2(rows, frames, tmp, n, args.repeat)
+        if "pcd" in wanted:
+            _bench_pcd(rows, frames, tmp, n, args.repeat)
+        if "pcd_compressed" in wanted:
+            _bench_pcd_compressed(rows, frames, tmp, n, args.repeat)
+        for fmt in ("las", "laz"):
+            if fmt in wanted:
+                _bench_las(rows, frames, tmp, n, args.repeat, fmt)
+        if "ros2" in wanted:
+            _bench_ros2(rows, frames, tmp, args.repeat)
+        if "npy" in wanted:
+            _bench_npy(rows, frames, tmp, n, args.repeat)
+    _print_table(rows)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"device": args.device, "host": platform.processor() or platform.machine(),

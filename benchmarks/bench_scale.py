@@ -385,7 +385,7 @@ def plot(results, path: str, title: str):
 
 
 # ---------------------------------------------------------------------------- main
-def main(argv=None):
+def _parse_args(argv) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--drones", default="150,500,1000,5000,10000,15000")
@@ -399,7 +399,64 @@ def main(argv=None):
     ap.add_argument("--bruteforce-max-s", type=float, default=30.0, help="skip the brute-force peer beyond this")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None)
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
+
+
+def _bruteforce_peer(config: Config, device: str) -> dict:
+    """The brute-force DBSCAN peer and its measured pair rate, or why it cannot run here."""
+    try:
+        peer = BruteForceDBSCAN(config.cluster.eps_m, config.cluster.min_points, device=device)
+        return {"peer": peer, "rate": peer.pair_rate(n=16384 if device.startswith("cuda") else 4096)}
+    except Exception as exc:  # e.g. a CPU-only torch on a GPU machine: record why, run the rest
+        return {"peer": None, "rate": float("nan"), "error": f"{type(exc).__name__}: {exc}"}
+
+
+def _scene_frames(scene: str, drones: int, args, *, config: Config, device: str) -> list[Frame]:
+    """The frames of one size; a replicated scene gets fewer of them when one frame is slow on this device."""
+    if scene != "replicated":
+        return simulated_frames(drones, args.frames, device=device)
+    from liswarm.pipeline import SwarmPipeline
+
+    gen = ReplicatedScene(drones)
+    # one frame through a throwaway pipeline sizes the run: big swarms on a slow device get fewer frames
+    p = SwarmPipeline(config, device=device)
+    p.step(gen.frame(0))
+    t1 = time.perf_counter()
+    p.step(gen.frame(1))
+    one = time.perf_counter() - t1
+    frame_count = int(min(args.frames, max(args.warmup + 3, args.size_budget_s / max(2 * one, 1e-6))))
+    return gen.frames(frame_count)
+
+
+def _size_row(scene: str, drones: int, frames, args, *, config: Config, device: str, bf: dict, t0: float) -> dict:
+    """liswarm and its peers on one size's frames: one row of the results."""
+    timed = frames[args.warmup:] or frames
+    m = measure_pipeline(frames, device=device, config=config, warmup=min(args.warmup, len(frames) - 1))
+    peers, peer_info = measure_peers(timed, device=device, config=config, sklearn_budget_s=args.sklearn_budget_s,
+                                     bruteforce_max_s=args.bruteforce_max_s, bf=bf)
+    return {
+        "scene": scene,
+        "drones": drones,
+        "points": int(np.median([f.point_count for f in frames])),
+        "device": device,
+        "frames": len(frames),
+        **m,
+        "us_per_drone": 1e3 * m["latency_ms"]["median"] / drones,
+        "us_per_drone_detect": 1e3 * m["detect_latency_ms"]["median"] / drones,
+        "peers_ms": peers,
+        "peer_info": peer_info,
+        # like for like: the peer does preprocess..reduce, no classification or tracking
+        "speedup_vs_sklearn": peers["sklearn_pipeline"] / m["detect_latency_ms"]["median"],
+        "speedup_vs_sklearn_end_to_end": peers["sklearn_pipeline"] / m["latency_ms"]["median"],
+        "streamed_ms_over_h2d_floor": (
+            (1e3 / m["fps"] / peers["h2d_floor"]) if m["fps"] and peers["h2d_floor"] else None
+        ),
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def main(argv=None):
+    args = _parse_args(argv)
 
     from liswarm.device import resolve_device
 
@@ -409,11 +466,7 @@ def main(argv=None):
         args.warmup = config.classify.settled_frames + 2 if config.classify.settled_frames > 0 else 2
     sizes = [int(s) for s in args.drones.split(",") if s.strip()]
     sim_sizes = [int(s) for s in args.sim_drones.split(",") if s.strip()]
-    try:
-        peer = BruteForceDBSCAN(config.cluster.eps_m, config.cluster.min_points, device=device)
-        bf = {"peer": peer, "rate": peer.pair_rate(n=16384 if device.startswith("cuda") else 4096)}
-    except Exception as exc:  # e.g. a CPU-only torch on a GPU machine: record why, run the rest
-        bf = {"peer": None, "rate": float("nan"), "error": f"{type(exc).__name__}: {exc}"}
+    bf = _bruteforce_peer(config, device)
     results = []
     out = {"machine": machine_info(device), "config": config.to_dict(), "bruteforce_pair_rate_per_s": bf["rate"],
            "results": results}
@@ -422,52 +475,11 @@ def main(argv=None):
     jobs = [("replicated", n) for n in sizes] + [("simulated", n) for n in sim_sizes]
     for scene, drones in jobs:
         t0 = time.perf_counter()
-        if scene == "replicated":
-            gen = ReplicatedScene(drones)
-            probe = gen.frame(0)
-        else:
-            probe = None
-        # one frame through a throwaway pipeline sizes the run: big swarms on a slow device get fewer frames
-        frame_count = args.frames
-        if probe is not None:
-            from liswarm.pipeline import SwarmPipeline
-
-            p = SwarmPipeline(config, device=device)
-            p.step(probe)
-            t1 = time.perf_counter()
-            p.step(gen.frame(1))
-            one = time.perf_counter() - t1
-            frame_count = int(min(args.frames, max(args.warmup + 3, args.size_budget_s / max(2 * one, 1e-6))))
-            frames = gen.frames(frame_count)
-        else:
-            frames = simulated_frames(drones, frame_count, device=device)
-        timed = frames[args.warmup:] or frames
-        m = measure_pipeline(frames, device=device, config=config, warmup=min(args.warmup, len(frames) - 1))
-        peers, peer_info = measure_peers(timed, device=device, config=config, sklearn_budget_s=args.sklearn_budget_s,
-                                         bruteforce_max_s=args.bruteforce_max_s, bf=bf)
-        points = int(np.median([f.point_count for f in frames]))
-        row = {
-            "scene": scene,
-            "drones": drones,
-            "points": points,
-            "device": device,
-            "frames": len(frames),
-            **m,
-            "us_per_drone": 1e3 * m["latency_ms"]["median"] / drones,
-            "us_per_drone_detect": 1e3 * m["detect_latency_ms"]["median"] / drones,
-            "peers_ms": peers,
-            "peer_info": peer_info,
-            # like for like: the peer does preprocess..reduce, no classification or tracking
-            "speedup_vs_sklearn": peers["sklearn_pipeline"] / m["detect_latency_ms"]["median"],
-            "speedup_vs_sklearn_end_to_end": peers["sklearn_pipeline"] / m["latency_ms"]["median"],
-            "streamed_ms_over_h2d_floor": (
-                (1e3 / m["fps"] / peers["h2d_floor"]) if m["fps"] and peers["h2d_floor"] else None
-            ),
-            "wall_s": time.perf_counter() - t0,
-        }
+        frames = _scene_frames(scene, drones, args, config=config, device=device)
+        row = _size_row(scene, drones, frames, args, config=config, device=device, bf=bf, t0=t0)
         results.append(row)
-        print(f"[{scene} {drones} drones: {points} points, {len(frames)} frames, "
-              f"{m['latency_ms']['median']:.2f} ms median, {row['wall_s']:.1f} s]", flush=True)
+        print(f"[{scene} {drones} drones: {row['points']} points, {len(frames)} frames, "
+              f"{row['latency_ms']['median']:.2f} ms median, {row['wall_s']:.1f} s]", flush=True)
         out["results"] = results
         if args.json:  # after every size: a run cut short still leaves what it measured
             Path(args.json).write_text(json.dumps(out, indent=2, default=float))
