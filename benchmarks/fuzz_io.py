@@ -135,7 +135,8 @@ def _ros1_seed(tmp: Path, frames) -> Path:
 
 def mutations(size: int, fields: list[int]):
     flip = st.tuples(st.integers(0, max(0, size - 1)), st.integers(0, 255))
-    value = st.sampled_from([0, 1, 0x7F, 0xFF, 0xFFFF, 0x7FFFFFFF, 0xFFFFFFFF, 2**63, 2**64 - 1]) | st.integers(0, 2**64 - 1)
+    edges = [0, 1, 0x7F, 0xFF, 0xFFFF, 0x7FFFFFFF, 0xFFFFFFFF, 2**63, 2**64 - 1]
+    value = st.sampled_from(edges) | st.integers(0, 2**64 - 1)
     field = st.tuples(st.sampled_from(fields or [0]), value, st.sampled_from([1, 2, 4, 8]))
     return st.tuples(
         st.one_of(st.none(), st.integers(0, size)),  # truncate at
@@ -335,7 +336,8 @@ def main() -> None:
                 seed, fields = seeds[name]
                 row = fuzz_one(name, seed, fields, args.cases, args.timeout, work, args.budget_s)
             rows.append(row)
-            print(f"{row['format']:<16} cases {row['cases']:>6}  ok {row['ok']:>6}  InputError {row['input_error']:>6}  "
+            print(f"{row['format']:<16} cases {row['cases']:>6}  ok {row['ok']:>6}  "
+                  f"InputError {row['input_error']:>6}  "
                   f"crash {row['crash']:>4}  hang {row['hang']:>3}  not run {row['not_run_over_budget']:>5}  "
                   f"{row['seconds']:7.1f} s", flush=True)
             for f in row["failures"]:

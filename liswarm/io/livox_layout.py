@@ -146,7 +146,8 @@ def _parse_header(path: Path, buf, size: int) -> LivoxHeader:
         raise bad(path, "byte 16", "LVX version 1.0.x (Livox Viewer 0.x / Mid-100 'V0' layout) is not supported; "
                                    "re-save it with Livox Viewer 1")
     if version[0] not in (1, 2):
-        raise bad(path, "byte 16", f"unsupported LVX version {'.'.join(map(str, version))} (readable: 1.1.x.x, 2.x.x.x)")
+        shown = ".".join(map(str, version))
+        raise bad(path, "byte 16", f"unsupported LVX version {shown} (readable: 1.1.x.x, 2.x.x.x)")
     if size < 29:
         raise bad(path, "byte 24", f"truncated private header: file ends at byte {size}, header needs 5 bytes")
     duration, count = struct.unpack_from("<IB", buf, 24)
@@ -205,7 +206,8 @@ def _package_size(path, buf, p: int, end: int, major: int) -> int:
         raise bad(path, f"byte {p + 17}", f"unknown point data type {dt} (valid: 1, 2)")
     psize = 14 if dt == 1 else 8
     if length % psize:
-        raise bad(path, f"byte {p + 18}", f"length {length} is not a multiple of the {psize}-byte point of data type {dt}")
+        raise bad(path, f"byte {p + 18}",
+                  f"length {length} is not a multiple of the {psize}-byte point of data type {dt}")
     if p + _PKG_V2_SIZE + length > end:
         raise bad(path, f"byte {p + 18}", f"package length {length} runs past the frame end at byte {end}")
     return _PKG_V2_SIZE + length

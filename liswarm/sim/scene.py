@@ -15,7 +15,9 @@ import numpy as np
 from liswarm.sim.faults import apply_fault, axis_angle_quat, debris_state, quat_mul
 from liswarm.sim.meshes import BIRD_SPECIES, DRONE_MODELS, FLAP_PHASES
 
-__all__ = ["LinearGroup", "Motion", "ObjectTable", "bird_flocks", "bird_table", "drone_table", "object_table", "yaw_quats"]
+__all__ = [
+    "LinearGroup", "Motion", "ObjectTable", "bird_flocks", "bird_table", "drone_table", "object_table", "yaw_quats",
+]
 
 DRONE_REFLECTIVITY = (45.0, 15.0, 8.0, 120.0)  # mean, sd, min, max (Livox 0-255 scale)
 BIRD_REFLECTIVITY = (32.0, 12.0, 5.0, 100.0)  # overlaps the drones': reflectivity alone cannot separate them

@@ -4,7 +4,8 @@ Formations are built in a local frame facing the sensor (u = right as the sensor
 v = up, w = away from the sensor), centred on the show centre, at ``spacing_m`` between
 neighbours. Each formation is held, then every drone flies to its slot in the next one;
 slots are assigned by scipy's linear_sum_assignment on squared distances so paths are
-short (above 1000 drones in matching tiles of ~200, since the full problem grows as D³). The whole show sways slowly about its vertical axis.
+short (above 1000 drones in matching tiles of ~200, since the full problem grows as D³). The whole show sways
+slowly about its vertical axis.
 """
 
 from __future__ import annotations
