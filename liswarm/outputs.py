@@ -1,7 +1,7 @@
 """`run_pipeline`: a source through `SwarmPipeline` into the output folder of DESIGN.md.
 
 Writes detections.csv, tracks.csv, faults.csv, trajectories.csv, summary.json, config.toml and the
-report (report.png, report.html). With truth (simulated input) summary.json gains MOT metrics and
+report (report.png, report.html); with a plan also drones.csv (`liswarm.conformance`). With truth (simulated input) summary.json gains MOT metrics and
 fault matching. The folder is written whole at the end (`liswarm.output_folder`), or in place for a
 live source; Ctrl-C ends the run with the rows so far, the trajectories of what was seen and a
 summary marked ``"interrupted": true``, then raises `liswarm.errors.Interrupted`.
@@ -51,8 +51,9 @@ class _RunRecord:
 class _RowWriters:
     """detections.csv, tracks.csv and faults.csv, one frame's rows at a time."""
 
-    def __init__(self, folder: Path, *, flush: bool):
+    def __init__(self, folder: Path, *, flush: bool, conformance=None):
         self.flush = flush  # in place: each frame's rows reach the file (a reader follows the run)
+        self.conformance = conformance  # with a plan: per planned drone, and the tracks' plan names
         self.detections = CsvTable(folder / "detections.csv", DETECTION_COLUMNS)
         self.tracks = CsvTable(folder / "tracks.csv", TRACK_COLUMNS)
         self.faults = CsvTable(folder / "faults.csv", FAULT_COLUMNS)
@@ -69,13 +70,14 @@ class _RowWriters:
         # the tracker's arrays as they are: no per-track objects on the way to the CSV
         # confirmed tracks, hit this frame or coasting ("lost")
         shown = result.track_frame.reported()
+        plan_names = self.conformance.update(result) if self.conformance is not None else ""
         if len(shown):
             pos, vel, ids = shown.position, shown.velocity, shown.track_id
             labels = shown.label_names.astype(object)
             self.tracks.append(
                 time_s=result.time_s, frame=index, track_id=ids,
                 x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2],
-                label=labels, score=shown.score, points=shown.points,
+                label=labels, score=shown.score, points=shown.points, plan_drone=plan_names,
             )
             record.hyp_rows.append(np.column_stack([np.full(len(ids), index), ids, pos]))
             record.hyp_labels.append(labels)
@@ -144,10 +146,15 @@ def _run(source: Source, folder: OutputFolder, config: Config, *, device, show_p
     if folder.in_place:
         write_summary(out / "summary.json", {"input": source.description, "complete": False, "interrupted": False})
     with phase("loading the pipeline", enabled=show_progress):
-        pipeline = SwarmPipeline(config, device=device, plan=source.plan)
+        pipeline = SwarmPipeline(config, device=device, plan=source.plan, level_points=not source.world_frame)
     viewer = open_viewer(rerun_path)
     wall0 = time.perf_counter()
-    writers = _RowWriters(out, flush=folder.in_place)
+    conformance = None
+    if pipeline.plan is not None:
+        from liswarm.conformance import PlanConformance
+
+        conformance = PlanConformance(pipeline.plan, config)
+    writers = _RowWriters(out, flush=folder.in_place, conformance=conformance)
     try:
         record = _frame_loop(pipeline, source, writers, viewer, max_frames=max_frames, show_progress=show_progress)
     finally:
@@ -165,6 +172,8 @@ def _run(source: Source, folder: OutputFolder, config: Config, *, device, show_p
     with phase("trajectories", enabled=show_progress):
         trajectories = _write_trajectories(out / "trajectories.csv", _offline_tracks(pipeline.tracker), config)
     summary = _summary(source, record, pipeline, config, wall0)
+    if conformance is not None:
+        summary["plan_drones"] = conformance.write(out / "drones.csv")
     if not record.interrupted:  # metrics of part of a show against the whole show's truth mislead
         _score(summary, source, record, trajectories, show_progress=show_progress)
     write_summary(out / "summary.json", summary)
@@ -174,7 +183,7 @@ def _run(source: Source, folder: OutputFolder, config: Config, *, device, show_p
         hyps, labels = record.hyps()
         with phase("report", enabled=show_progress):
             write_report(out, summary=summary, hyps=hyps, labels=labels, faults=record.fault_events,
-                         truth_faults=source.faults)
+                         truth_faults=source.faults, conformance=conformance)
     return summary
 
 

@@ -38,6 +38,10 @@ class FrameResult:
     timings_ms: dict = field(default_factory=dict)
     points_in: int = 0
     points_clustered: int = 0
+    # with a plan: the planned drone (plan row) each track of ``track_frame`` is tied to (-1: none),
+    # int [tracks], and whether a fault was reported for each planned drone so far, bool [drones]
+    plan_slots: np.ndarray | None = None
+    faulty_slots: np.ndarray | None = None
     # the input frame (its points for a viewer, its source and dropped-row counts for the summary)
     frame: Frame | None = field(default=None, repr=False, compare=False)
 
@@ -55,26 +59,39 @@ class SwarmPipeline:
     Args:
         config: the effective configuration (`liswarm.config.Config`).
         device: Warp device for the kernels and the classifier ("cpu", "cuda:0", None = default).
-        plan: optional show plan (``.positions(t_s)``, ``.drone_ids``) for drift checks.
+        plan: optional show plan (``.positions(t_s)``, ``.drone_ids``; a `liswarm.plans.Plan`) for the
+            fault tests, read on the recording's clock (``config.sensor.clock_offset_s``).
+        level_points: apply the [sensor] pose to the points before preprocessing (a recording in
+            the sensor's frame); False for frames in the world frame already (the simulator's).
+
+    Attributes:
+        plan: the plan on the recording's clock (`liswarm.plans.clock.on_recording_clock`), or None.
+        sensor_pose: the `liswarm.plans.SensorPose` applied to the points, or None.
     """
 
-    def __init__(self, config: Config | None = None, *, device=None, plan=None):
+    def __init__(self, config: Config | None = None, *, device=None, plan=None, level_points: bool = True):
         from liswarm.device import resolve_device
         from liswarm.recognition import Classifier
         from liswarm.stages.accumulate import Accumulator
         from liswarm.stages.detect import Detector
         from liswarm.tracking import Tracker, make_fault_detector
 
+        from liswarm.plans.clock import on_recording_clock
+        from liswarm.plans.pose import SensorPose
+
         self.config = config or Config()
         self.device = resolve_device(device)
-        self.detector = Detector.from_config(self.config, device=self.device)
+        self.sensor_pose = SensorPose.from_config(self.config.sensor) if level_points else None
+        pose = None if self.sensor_pose is None else self.sensor_pose.matrix()
+        self.detector = Detector.from_config(self.config, device=self.device, pose=pose)
         self.accumulator = Accumulator.from_config(self.config.accumulate, device=self.device)
         self.classifier = Classifier.from_config(self.config.classify, device=self.device)
         from liswarm.recognition.settled import SettledLabels
 
         self.settled = SettledLabels.from_config(self.config.classify, depth=self.accumulator.depth)
         self.tracker = Tracker.from_config(self.config.track)
-        self.fault_detector = make_fault_detector(self.config.faults, plan=plan)
+        self.plan = on_recording_clock(plan, self.config.sensor.clock_offset_s)
+        self.fault_detector = make_fault_detector(self.config.faults, plan=self.plan)
 
     def step(self, frame: Frame) -> FrameResult:
         """Runs every stage on one frame and returns its detections, tracks and fault events."""
@@ -136,6 +153,10 @@ class SwarmPipeline:
         # 8. fault events: fall, drift, freeze, vanish, split
         t0 = time.perf_counter()
         events = self.fault_detector.update(track_frame)
+        plan_slots = faulty_slots = None
+        if self.plan is not None:  # read now: the detector's ties move on with the next frame
+            plan_slots = self.fault_detector.tied_slots(track_frame.track_id)
+            faulty_slots = self.fault_detector.faulty_slots()
         timings["faults"] = (time.perf_counter() - t0) * 1e3
 
         return FrameResult(
@@ -144,6 +165,8 @@ class SwarmPipeline:
             detections=detections,
             track_frame=track_frame,
             faults=events,
+            plan_slots=plan_slots,
+            faulty_slots=faulty_slots,
             timings_ms=timings,
             points_in=frame.point_count,
             # every point with a label >= 0 is in one cluster's count: no per-point host read

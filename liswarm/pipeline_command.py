@@ -39,6 +39,48 @@ def _reader_help() -> str:
     return f"Force a reader by name: {', '.join(reader_names())} (default: by suffix)."
 
 
+PLAN_HELP = ("Show plan: a Skybrush .skyc, a Skybrush zipped CSV, a drone,time_s,x,y,z CSV, a plan.npz or a "
+             "`liswarm simulate` folder (default: a simulate folder's or a simulated scenario's own plan).")
+NO_PLAN_HELP = "Run without a plan (faults from the tracks' motion; no plan_drone, no drones.csv)."
+POSE_HELP = ("Sensor pose in the plan frame, x,y,z,yaw,pitch,roll [m, deg] (boresight +x; R = yaw·pitch·roll): "
+             "points are levelled into that frame before preprocessing. Overrides [sensor] of --config.")
+CLOCK_HELP = "Plan time minus recording time [s] (overrides [sensor] clock_offset_s)."
+FIT_POSE_HELP = ("Fit the sensor pose and clock offset to the plan on the first seconds' detections (from the given "
+                 "pose, roughly right) and run with the fit; refuses when the residual stays large.")
+
+
+def parse_sensor_pose(text: str) -> tuple[float, ...]:
+    """``"x,y,z,yaw,pitch,roll"`` → six finite floats [m, deg] (InputError naming --sensor-pose)."""
+    import math
+
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 6:
+        raise InputError(f"--sensor-pose: expected x,y,z,yaw,pitch,roll (6 numbers), got {text!r}")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise InputError(f"--sensor-pose: not a number in {text!r}") from None
+    if not all(math.isfinite(v) for v in values):
+        raise InputError(f"--sensor-pose: values must be finite, got {text!r}")
+    return values
+
+
+def sensor_options(cfg, sensor_pose: str | None, clock_offset: float | None):
+    """``cfg`` with the [sensor] pose and clock offset of the command line."""
+    import dataclasses
+    import math
+
+    sensor = cfg.sensor
+    if sensor_pose is not None:
+        x, y, z, yaw, pitch, roll = parse_sensor_pose(sensor_pose)
+        sensor = dataclasses.replace(sensor, position=(x, y, z), yaw_deg=yaw, pitch_deg=pitch, roll_deg=roll)
+    if clock_offset is not None:
+        if not math.isfinite(clock_offset):
+            raise InputError(f"--clock-offset: must be finite, got {clock_offset}")
+        sensor = dataclasses.replace(sensor, clock_offset_s=float(clock_offset))
+    return dataclasses.replace(cfg, sensor=sensor)
+
+
 def _interrupted(exc) -> typer.Exit:
     typer.echo(f"liswarm: {exc}", err=True)
     return typer.Exit(130)
@@ -56,6 +98,11 @@ def run(
     no_report: bool = typer.Option(False, "--no-report", help="Skip the PNG/HTML report."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar, phase lines or table."),
     rerun: Optional[Path] = typer.Option(None, "--rerun", help="Also write a rerun .rrd recording (viz extra)."),
+    plan: Optional[Path] = typer.Option(None, "--plan", help=PLAN_HELP),
+    no_plan: bool = typer.Option(False, "--no-plan", help=NO_PLAN_HELP),
+    sensor_pose: Optional[str] = typer.Option(None, "--sensor-pose", help=POSE_HELP),
+    clock_offset: Optional[float] = typer.Option(None, "--clock-offset", help=CLOCK_HELP),
+    fit_pose: bool = typer.Option(False, "--fit-pose", help=FIT_POSE_HELP),
 ):
     """Detect, recognise and track every drone of INPUT; write CSVs, summary.json and a report."""
     from liswarm.config import load_config
@@ -64,18 +111,31 @@ def run(
     from liswarm.output_folder import check_output_folder
     from liswarm.outputs import run_pipeline
     from liswarm.progress import phase
-    from liswarm.sources import open_source
+    from liswarm.sources import open_source, with_plan
 
     _check_positive("--frame-rate", frame_rate)
     if max_frames is not None and max_frames < 1:
         raise InputError(f"--max-frames: must be >= 1, got {max_frames}")
     _check_reader(reader)
+    if no_plan and (plan is not None or fit_pose):
+        raise InputError(f"{'--plan' if plan is not None else '--fit-pose'} and --no-plan: give one of them")
     check_output_folder(out)
-    cfg = load_config(config)
+    cfg = sensor_options(load_config(config), sensor_pose, clock_offset)
     dev = resolve_device(device)
     with phase(f"opening {input}", enabled=not quiet):
-        source = open_source(input, frame_period_s=1.0 / frame_rate, reader=reader, device=dev)
+        source = with_plan(open_source(input, frame_period_s=1.0 / frame_rate, reader=reader, device=dev), plan,
+                           no_plan=no_plan)
+    if source.world_frame and (sensor_pose is not None or fit_pose):
+        raise InputError(f"{'--sensor-pose' if sensor_pose is not None else '--fit-pose'}: the frames of "
+                         f"{source.description} are in the plan frame already (the pose levels sensor-frame "
+                         f"recordings)")
     cfg = cfg.with_sensor(source.sensor)  # a simulate folder's pose fills in an unset [sensor]
+    if fit_pose:
+        from liswarm.pose_fit import fit_run_pose
+
+        with phase("fitting the sensor pose to the plan", enabled=not quiet):
+            cfg = fit_run_pose(source, cfg, device=dev, echo=not quiet)
+        source = with_plan(open_source(input, frame_period_s=1.0 / frame_rate, reader=reader, device=dev), plan)
     try:
         summary = run_pipeline(source, out, config=cfg, device=dev, show_progress=not quiet, report=not no_report,
                                max_frames=max_frames, rerun_path=rerun)
@@ -95,6 +155,7 @@ def demo(
     out: Path = typer.Option(Path("liswarm-demo"), "--out", help=OUT_HELP),
     device: Optional[str] = typer.Option(None, "--device", help=DEVICE_HELP),
     rerun: Optional[Path] = typer.Option(None, "--rerun", help="Also write a rerun .rrd recording (viz extra)."),
+    no_plan: bool = typer.Option(False, "--no-plan", help=NO_PLAN_HELP),
 ):
     """Simulate a drone light show (formations, birds, faults), track it and report."""
     from liswarm.config import load_config
@@ -103,7 +164,7 @@ def demo(
     from liswarm.output_folder import check_output_folder
     from liswarm.outputs import run_pipeline
     from liswarm.progress import phase
-    from liswarm.sources import Source
+    from liswarm.sources import simulation_source, with_plan
 
     _check_positive("--seconds", seconds)
     check_output_folder(out)
@@ -116,11 +177,9 @@ def demo(
 
     with phase("setting up the show (plan, meshes, sensor)"):
         sim = simulate(scenario, device=dev)
-    source = Source(
-        frames=sim.frames(), frame_count=sim.frame_count,
-        description=f"demo show: {drones} drones, {birds} birds, {seconds:g} s, seed {seed}",
-        truth=sim.truth, faults=list(sim.faults), plan=sim.plan, sensor=sim.sensor.config_section(),
-    )
+        # the plan as `liswarm run` reads a simulate folder's plan.skyc: a liswarm.plans.Plan
+        source = with_plan(simulation_source(sim, f"demo show: {drones} drones, {birds} birds, {seconds:g} s, "
+                                                  f"seed {seed}"), no_plan=no_plan)
     # the show preset: sparse returns, formations, long holds (liswarm/presets/show.toml)
     try:
         summary = run_pipeline(source, out, config=load_config("show").with_sensor(source.sensor), device=dev,

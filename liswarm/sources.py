@@ -12,7 +12,9 @@ from pathlib import Path
 from liswarm.errors import InputError
 from liswarm.tables import read_table
 
-__all__ = ["Source", "open_source", "parse_scenario_spec", "scenario_config"]
+__all__ = ["Source", "open_source", "parse_scenario_spec", "scenario_config", "simulation_source", "with_plan"]
+
+_PLAN_MARGIN_S = 1.0  # a simulated show's plan reaches this far past its last frame [s]
 
 
 @dataclass
@@ -28,6 +30,9 @@ class Source:
         plan: the show plan (``.positions(t_s)``), when known.
         sensor: the recording's `liswarm.config.SensorConfig` (scan pattern, pose), when known
             (simulated input); `Config.with_sensor` makes it the run's [sensor] section.
+        world_frame: the frames' points are in the world (plan) frame already (the simulator casts
+            its rays from the sensor's pose): the [sensor] pose describes the sensor (its field of
+            view) but is not applied to the points again.
         live: frames arrive as they happen, with no end known (a sensor stream): a run writes its
             outputs in place as it goes (`liswarm.outputs.run_pipeline`).
     """
@@ -40,6 +45,7 @@ class Source:
     plan: object | None = None
     sensor: object | None = None
     live: bool = False
+    world_frame: bool = False
 
 
 def parse_scenario_spec(spec: str) -> dict:
@@ -84,15 +90,39 @@ def _simulated(spec: str, *, device) -> Source:
     if unknown:
         raise InputError(f"scenario {spec!r}: unknown parameter {unknown[0]!r} (valid: {', '.join(sorted(names))})")
     sim = simulate(scenario_config("sim:{}", **values), device=device)
-    return Source(
-        frames=sim.frames(),
-        frame_count=sim.frame_count,
-        description=f"simulated scenario {spec}",
-        truth=sim.truth,
-        faults=list(sim.faults),
-        plan=sim.plan,
-        sensor=sim.sensor.config_section(),
-    )
+    return simulation_source(sim, f"simulated scenario {spec}")
+
+
+def simulation_source(sim, description: str) -> Source:
+    """A `liswarm.sim.Simulation` as a source: its frames, truth, injected faults, its sensor and its
+    plan as a `liswarm.plans.Plan` (`plan_from_show`, the path a simulate folder's plan.skyc takes)."""
+    plan = None
+    if sim.plan is not None:
+        from liswarm.plans import plan_from_show
+
+        plan = plan_from_show(sim.plan, end_s=sim.frame_count * sim.frame_period_s + _PLAN_MARGIN_S)
+    return Source(frames=sim.frames(), frame_count=sim.frame_count, description=description, truth=sim.truth,
+                  faults=list(sim.faults), plan=plan, sensor=sim.sensor.config_section(), world_frame=True)
+
+
+def with_plan(source: Source, plan_path=None, *, no_plan: bool = False) -> Source:
+    """``source`` with the plan of ``plan_path`` (any `liswarm.plans.read_plan` input) instead of its
+    own, or with none (``no_plan``).
+
+    Raises:
+        InputError: both given, or a bad plan file (one line naming the file and drone).
+    """
+    import dataclasses
+
+    if no_plan and plan_path is not None:
+        raise InputError("--plan and --no-plan: give one of them")
+    if no_plan:
+        return dataclasses.replace(source, plan=None)
+    if plan_path is None:
+        return source
+    from liswarm.plans import read_plan
+
+    return dataclasses.replace(source, plan=read_plan(plan_path))
 
 
 def _recorded_sensor(folder: Path):
@@ -124,8 +154,19 @@ def _recording(folder: Path, *, frame_period_s: float, reader) -> Source:
         description=f"simulated recording {folder}",
         truth=truth,
         faults=faults,
+        plan=_recorded_plan(folder),
         sensor=_recorded_sensor(folder),
+        world_frame=True,  # the simulator's frames
     )
+
+
+def _recorded_plan(folder: Path):
+    """A simulate folder's plan (its plan.skyc, else plan.npz), or None when it has neither."""
+    if not any((folder / name).is_file() for name in ("plan.skyc", "plan.npz")):
+        return None
+    from liswarm.plans import read_plan
+
+    return read_plan(folder)
 
 
 def open_source(input: str, *, frame_period_s: float = 0.1, reader: str | None = None, device=None) -> Source:

@@ -33,7 +33,8 @@ __all__ = [
 # outputs of `liswarm run` / `liswarm demo`
 DETECTION_COLUMNS = ("time_s", "frame", "cluster", "x", "y", "z", "size_x", "size_y", "size_z", "points", "label",
                      "score")
-TRACK_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points")
+TRACK_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points",
+                 "plan_drone")
 FAULT_COLUMNS = ("time_s", "track_id", "kind", "x", "y", "z", "detail")
 TRAJECTORY_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z")
 # a `liswarm simulate` folder (truth.csv takes the simulator's truth columns as they come)

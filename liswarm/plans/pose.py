@@ -63,6 +63,15 @@ class SensorPose:
         return cls(float(m[0, 3]), float(m[1, 3]), float(m[2, 3]), math.degrees(math.atan2(r[1, 0], r[0, 0])),
                    math.degrees(pitch), math.degrees(math.atan2(r[2, 1], r[2, 2])))
 
+    @classmethod
+    def from_config(cls, section) -> SensorPose | None:
+        """The pose of a `liswarm.config.SensorConfig` section, or None when it is the identity
+        (sensor at the origin, level, facing +x: points are taken as in the plan frame already)."""
+        p, angles = tuple(section.position), (section.yaw_deg, section.pitch_deg, section.roll_deg)
+        if all(v == 0.0 for v in (*p, *angles)):
+            return None
+        return cls(*(float(v) for v in p), *(float(a) for a in angles))
+
     def to_plan(self, points) -> np.ndarray:
         """Sensor-frame points [N, 3] in the plan frame [m]."""
         return np.asarray(points, np.float64) @ self.rotation().T + (self.x, self.y, self.z)

@@ -82,8 +82,11 @@ def _timings(ax, timings: dict):
     ax.legend(fontsize=7)
 
 
-def write_report(out_dir, *, summary: dict, hyps: np.ndarray, labels: np.ndarray, faults: list, truth_faults=None) -> Path:
-    """Writes report.png and report.html into ``out_dir``; returns the HTML path."""
+def write_report(out_dir, *, summary: dict, hyps: np.ndarray, labels: np.ndarray, faults: list, truth_faults=None,
+                 conformance=None) -> Path:
+    """Writes report.png and report.html into ``out_dir``; returns the HTML path. With a plan
+    (``conformance``, a `liswarm.conformance.PlanConformance`) also drones.png: the per-drone
+    strip chart, shown in the page with the fault events by drone."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -107,11 +110,16 @@ def write_report(out_dir, *, summary: dict, hyps: np.ndarray, labels: np.ndarray
         if key in summary:
             shown[key] = summary[key]
     image = base64.b64encode(png.read_bytes()).decode()
+    drones = ""
+    if conformance is not None:
+        from liswarm.report.drones import drones_section
+
+        drones = drones_section(out, conformance, summary.get("plan_drones", {}))
     page = (
         "<!doctype html><html><head><meta charset='utf-8'><title>liswarm report</title></head><body>"
         f"<h1>liswarm report</h1><p>{html.escape(str(summary.get('input', '')))}</p>"
         f"<pre>{html.escape(json.dumps(shown, indent=2, default=str))}</pre>"
-        f"<img alt='report' style='max-width:100%' src='data:image/png;base64,{image}'/></body></html>"
+        f"<img alt='report' style='max-width:100%' src='data:image/png;base64,{image}'/>{drones}</body></html>"
     )
     path = out / "report.html"
     path.write_text(page)

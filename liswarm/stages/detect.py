@@ -34,7 +34,6 @@ from functools import cached_property
 import numpy as np
 
 from liswarm.capacity import grown_capacity
-from liswarm.capacity import grown_capacity
 from liswarm.config import Config
 from liswarm.device import init_warp, resolve_device
 from liswarm.errors import InputError
@@ -268,18 +267,20 @@ class Detector:
         self._grow(cap)
 
     @classmethod
-    def from_config(cls, config: Config, *, device=None, capacity: int = 1 << 16) -> Detector:
+    def from_config(cls, config: Config, *, device=None, capacity: int = 1 << 16, pose=None) -> Detector:
         """The detector of a top `Config` (its preprocess, downsample and cluster sections).
 
         Args:
             config: the configuration.
             device: Warp device; None = Warp's default.
             capacity: points per frame the buffers hold before they grow.
+            pose: sensor-to-world transform [4, 4] applied to the points before preprocessing
+                (`Preprocessor`), or None: points already in the world frame.
         """
         cap = max(int(capacity), 1)
         cc = config.cluster
         clusterer = DBSCAN.from_config(cc, capacity=cap, device=device)
-        preprocessor = Preprocessor.from_config(config.preprocess, capacity=cap, device=device)
+        preprocessor = Preprocessor.from_config(config.preprocess, capacity=cap, device=device, pose=pose)
         downsampler = None
         if config.downsample.enabled:
             downsampler = VoxelDownsampler.from_config(config.downsample, capacity=cap, device=device)
@@ -307,8 +308,8 @@ class Detector:
         return result
 
     def _bound(self) -> float:
-        # preprocessing keeps nothing beyond max_range_m: no need to measure |coordinate|
-        return self.space.bound(self.preprocess.config.max_range_m)
+        # preprocessing keeps nothing beyond max_range_m of the sensor: no need to measure |coordinate|
+        return self.space.bound(self.preprocess.config.max_range_m + self.preprocess.offset_m)
 
     # ---- the capturable path (liswarm/runtime/work.py protocol) ------------------------------
 

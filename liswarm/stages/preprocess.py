@@ -5,6 +5,11 @@ best pick and the least-squares refit (smallest eigenvector of the inliers' 3x3 
 in float64, one thread) never leave the device. `Preprocessor.enqueue` takes the point count as a
 device array and spans the capacity (capturable in a CUDA graph); `Preprocessor.run` is the plain
 path, which reads back the kept count, removed counts and the plane at the end.
+
+With a sensor pose (``pose``: the sensor-to-world transform of `liswarm.config.SensorConfig`) the
+points are levelled into the world frame on the device (kernels/transform.py) right after the
+range gate (range is the distance to the sensor, measured in its own frame): a sensor pitched up
+12° then sees a level ground, within the ``ground_max_tilt_deg`` that the RANSAC accepts.
 `fit_plane_from_moments` is the host (numpy) version of the refit, kept as a reference.
 """
 
@@ -20,6 +25,7 @@ from liswarm.config import PreprocessConfig
 from liswarm.device import init_warp, resolve_device
 from liswarm.errors import InputError
 from liswarm.kernels import preprocess as kernels
+from liswarm.kernels import transform as transform_kernels
 from liswarm.stages._arrays import DevicePoints, head
 
 __all__ = ["REMOVED_REASONS", "PreprocessOutputs", "PreprocessResult", "Preprocessor", "fit_plane_from_moments",
@@ -94,15 +100,18 @@ class Preprocessor:
     Args:
         capacity: points the buffers hold before they grow (`liswarm.capacity.grown_capacity`).
         device: Warp device; None = Warp's default.
+        pose: sensor-to-world transform [4, 4] (rotation and the sensor's position [m]) that levels
+            the points before the later passes, or None (points taken as in the world frame already).
         **settings: thresholds, the fields of `PreprocessConfig` by name (its defaults otherwise).
     """
 
-    def __init__(self, *, capacity: int = 1 << 16, device=None, **settings):
+    def __init__(self, *, capacity: int = 1 << 16, device=None, pose=None, **settings):
         try:
             self.config = PreprocessConfig(**settings)
         except TypeError as exc:
             raise InputError(f"preprocess: {exc}") from None
         _validate(self.config)
+        self.pose = _checked_pose(pose)
         self.wp = init_warp()
         self.kernels = kernels
         self.device = resolve_device(device)
@@ -121,9 +130,16 @@ class Preprocessor:
         self._allocate(max(int(capacity), 1))
 
     @classmethod
-    def from_config(cls, config: PreprocessConfig, *, capacity: int = 1 << 16, device=None) -> Preprocessor:
-        """The stage of a `PreprocessConfig` section."""
-        return cls(capacity=capacity, device=device, **asdict(config))
+    def from_config(cls, config: PreprocessConfig, *, capacity: int = 1 << 16, device=None,
+                    pose=None) -> Preprocessor:
+        """The stage of a `PreprocessConfig` section (``pose``: see the class)."""
+        return cls(capacity=capacity, device=device, pose=pose, **asdict(config))
+
+    @property
+    def offset_m(self) -> float:
+        """How far the levelled points' origin lies from the sensor [m] (0 without a pose): a
+        coordinate bound of max_range_m around the sensor is this much wider about the origin."""
+        return 0.0 if self.pose is None else float(np.linalg.norm(self.pose[:3, 3]))
 
     def _allocate(self, capacity: int):
         wp, dev = self.wp, self.device
@@ -134,6 +150,7 @@ class Preprocessor:
         self.points_out = wp.zeros(capacity, dtype=wp.vec3, device=dev)
         self.refl_out = wp.zeros(capacity, dtype=wp.float32, device=dev)
         self.offset_out = wp.zeros(capacity, dtype=wp.float32, device=dev)
+        self.levelled = wp.zeros(capacity, dtype=wp.vec3, device=dev) if self.pose is not None else None
         if self.config.outlier_min_neighbors > 0:
             side = min(max(int(round((2.0 * capacity) ** (1 / 3))), 8), 128)
             self.grid = wp.HashGrid(side, side, side, device=dev)
@@ -181,6 +198,12 @@ class Preprocessor:
         wp.launch(k.mark_valid_points, dim=dim,
                   inputs=[points, reflectivity, cfg.reflectivity_min, cfg.reflectivity_max, cfg.max_range_m, count],
                   outputs=[keep, self.removed], device=dev)
+        if self.pose is not None:
+            # into the world frame: every later pass (outliers, ground, height, clusters) works there
+            wp.launch(transform_kernels.transform_points, dim=dim,
+                      inputs=[points, count, wp.mat33(*self.pose[:3, :3].ravel()), wp.vec3(*self.pose[:3, 3])],
+                      outputs=[self.levelled], device=dev)
+            points = self.levelled
         if cfg.outlier_min_neighbors > 0:
             # rows past the count are in the grid too but never kept, so never counted
             self.grid.build(points[: min(dim, points.shape[0])], cfg.outlier_radius_m)
@@ -237,6 +260,19 @@ def ground_from_state(state: np.ndarray):
         return None, 0
     normal = np.array(state[kernels.GROUND_NX : kernels.GROUND_NX + 3], dtype=np.float64)
     return (normal, float(state[kernels.GROUND_D])), int(state[kernels.GROUND_INLIERS])
+
+
+def _checked_pose(pose):
+    """A sensor-to-world transform as float64 [4, 4], or None."""
+    if pose is None:
+        return None
+    m = np.asarray(pose, np.float64)
+    if m.shape != (4, 4) or not np.isfinite(m).all():
+        raise InputError(f"preprocess.pose: expected a finite 4x4 transform, got shape {list(m.shape)}")
+    r = m[:3, :3]
+    if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
+        raise InputError("preprocess.pose: its 3x3 part is not a rotation")
+    return m
 
 
 def _validate(cfg: PreprocessConfig):

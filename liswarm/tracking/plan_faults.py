@@ -133,6 +133,19 @@ class PlanFaultDetector(FaultDetector):
         history.end_frame(tracks, rows, gone)
         return events
 
+    # ------------------------------------------------------------ read-only
+    def tied_slots(self, track_ids) -> np.ndarray:
+        """The planned drone (plan row) each track of the last checked frame is tied to, int [n] (-1: none)."""
+        h, ids = self.history, np.asarray(track_ids, np.int64).reshape(-1)
+        if not len(h._ids):
+            return np.full(len(ids), -1, np.int64)
+        where = np.minimum(np.searchsorted(h._ids, ids), len(h._ids) - 1)
+        return np.where(h._ids[where] == ids, self.ties.tie[h._id_rows[where]], -1)
+
+    def faulty_slots(self) -> np.ndarray:
+        """Whether a fault was reported for each planned drone so far, bool [drones] (a copy)."""
+        return self.slots.done.copy() if self.slots.count else np.zeros(0, bool)
+
     # --------------------------------------------------------------- per frame
     def _sort(self, tracks: TrackFrame, rows, t, idx, P, V) -> _Sorted:
         """Sorts detections into on their own slot / near another slot / off every slot."""
