@@ -186,8 +186,14 @@ def test_fit_pose_recovers_the_pose_from_a_rough_one_and_refuses_a_wrong_one(sen
     # the first 3 s hold one formation (only the sway moves it): the clock is weakly observable there
     assert abs(sensor["clock_offset_s"]) < 0.05
     capsys.readouterr()
-    wrong = f"{truth.x + 30},{truth.y},{truth.z},{truth.yaw + 15},{truth.pitch},{truth.roll}"
+    # a plan of another show (the drones scattered through the same volume): no pose fits it
+    rng = np.random.default_rng(5)
+    centre = planned.mean(axis=0)
+    other = tmp_path / "other.csv"
+    rows = [f"d{i},{t},{x},{y},{z}" for i, (x, y, z) in enumerate(centre + rng.uniform(-15, 15, (60, 3)))
+            for t in (0.0, 5.0)]
+    other.write_text("drone,time_s,x,y,z\n" + "\n".join(rows) + "\n")
     assert main(["run", str(root / "sensor"), "--out", str(tmp_path / "g"), "--quiet", "--no-report",
-                 "--plan", str(root / "plan.skyc"), "--sensor-pose", wrong, "--fit-pose"]) == 2
+                 "--plan", str(other), "--sensor-pose", rough, "--fit-pose"]) == 2
     err = capsys.readouterr().err
     assert "sensor pose fit: residual" in err and len(err.strip().splitlines()) == 1
