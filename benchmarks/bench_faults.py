@@ -136,7 +136,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--shows", type=int, default=8, help="shows with faults")
     parser.add_argument("--clean-shows", type=int, default=2, help="fault-free shows")
     parser.add_argument("--drones", type=int, default=100)
-    parser.add_argument("--seconds", type=float, default=15.0)
+    parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--seed", type=int, default=5000, help="first seed (fresh: not the demo's)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--json", default=None)
