@@ -121,7 +121,8 @@ def _table(faults: list) -> dict:
         lat = np.array([f["latency_s"] for f in obs if f["latency_s"] is not None])
         n = max(len(obs), 1)
         out[kind] = {
-            "injected": len(rows), "observable": len(obs), "reported": int(sum(f["report_s"] is not None for f in rows)),
+            "injected": len(rows), "observable": len(obs),
+            "reported": int(sum(f["report_s"] is not None for f in rows)),
             "recall_1s": float(np.sum(lat <= 1.0) / n) if obs else None,
             "recall_3s": float(np.sum(lat <= 3.0) / n) if obs else None,
             "recall_10s": float(np.sum(lat <= 10.0) / n) if obs else None,
