@@ -46,6 +46,7 @@ def simulate(
                                    help="Formations flown in order (grid, sphere, ring, helix, letters)."),
     replicate_to: int = typer.Option(None, "--replicate-to",
                                      help="Paper's replication mode: copy the show (1.85 m apart) up to N drones."),
+    sensor: str = typer.Option("rosette18", "--sensor", help="Sensor model: rosette18, avia, tele15 or mid360."),
     clutter: bool = typer.Option(True, "--clutter/--no-clutter", help="Ground relief, trees, buildings, poles."),
     scenario: Path = typer.Option(None, "--scenario",
                                   help="Repeat a recorded scenario (its scenario.toml); the other scenario options are ignored."),
@@ -53,6 +54,7 @@ def simulate(
 ):
     """Simulate a drone show seen by a rosette LiDAR; write frames, truth, plan and scenario."""
     from liswarm.sim import ScenarioConfig, write_recording
+    from liswarm.sim.scan_patterns import sensor_for
     from liswarm.sim import simulate as run_simulation
 
     if png_frames < 1:
@@ -63,7 +65,7 @@ def simulate(
         config = ScenarioConfig(
             drones=drones, birds=birds, seconds=seconds, seed=seed, faults=parse_faults(faults),
             formations=tuple(f.strip() for f in formations.split(",") if f.strip()),
-            replicate_to=replicate_to, clutter=clutter,
+            replicate_to=replicate_to, clutter=clutter, sensor=sensor_for(sensor),
         )
     sim = run_simulation(config, device=device)
     write_recording(sim, out, fmt=fmt, progress=not quiet)

@@ -64,6 +64,9 @@ class SensorConfig:
         pitch_deg: tilt of the boresight above the horizon [deg]; the default puts a show
             150-220 m away at 10-70 m altitude in view, with the tops of clutter below it.
         roll_deg: roll about the boresight [deg].
+        model: scan pattern by name (liswarm.sim.scan_patterns.PATTERNS: rosette18, avia, tele15,
+            mid360); only rosette18 uses fov_deg and prism_hz as its scan. Build another model with
+            ``scan_patterns.sensor_for(name)`` to get its datasheet optics.
     """
 
     fov_deg: float = 18.0
@@ -81,9 +84,14 @@ class SensorConfig:
     yaw_deg: float = 0.0
     pitch_deg: float = 12.0
     roll_deg: float = 0.0
+    model: str = "rosette18"
 
     def __post_init__(self):
         w = "SensorConfig"
+        from liswarm.sim.scan_patterns import PATTERNS
+
+        if not isinstance(self.model, str) or self.model not in PATTERNS:
+            raise InputError(f"{w}.model: unknown sensor model {self.model!r} (valid: {', '.join(PATTERNS)})")
         self.fov_deg = _number(f"{w}.fov_deg", self.fov_deg, low=0.0, high=120.0, low_open=True)
         self.points_per_s = _number(f"{w}.points_per_s", self.points_per_s, low=1, integer=True)
         self.frame_rate_hz = _number(f"{w}.frame_rate_hz", self.frame_rate_hz, low=0.0, low_open=True)

@@ -8,7 +8,7 @@ phase; the kernel picks the one of the ray's own time, so wings flap within a fr
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -138,16 +138,23 @@ class MeshLibrary:
         drone: {(model, missing_rotor): index}.
         bird: {species name: first index}; FLAP_PHASES consecutive meshes per species.
         debris: index of the torn-off rotor.
+        airframes: the wider training world's `liswarm.sim.airframes.AirframeVariant` list; their
+            meshes come after all of the above, which keep their indices.
     """
 
     meshes: list
     drone: dict
     bird: dict
     debris: int
+    airframes: list = field(default_factory=list)
 
 
-def build_library() -> MeshLibrary:
-    """Builds every mesh once (a few thousand triangles in all)."""
+def build_library(*, airframes: bool = False) -> MeshLibrary:
+    """Builds every mesh once (a few thousand triangles in all).
+
+    With ``airframes`` the wider training world's meshes (`liswarm.sim.airframes`) are appended
+    (about 45k triangles, 2 s): only scenes of that world need them.
+    """
     meshes, drone, bird = [], {}, {}
     for model in DRONE_MODELS:
         for missing in (False, True):
@@ -158,4 +165,9 @@ def build_library() -> MeshLibrary:
         meshes.extend(bird_mesh(sp, (k + 0.5) / FLAP_PHASES) for k in range(FLAP_PHASES))
     debris = len(meshes)
     meshes.append(debris_mesh())
-    return MeshLibrary(meshes=meshes, drone=drone, bird=bird, debris=debris)
+    variants = []
+    if airframes:
+        from liswarm.sim.airframes import add_airframes
+
+        variants = add_airframes(meshes, BIRD_SPECIES)
+    return MeshLibrary(meshes=meshes, drone=drone, bird=bird, debris=debris, airframes=variants)

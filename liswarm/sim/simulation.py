@@ -13,16 +13,17 @@ from liswarm.sim.config import ScenarioConfig, SensorConfig, TargetSpec
 
 __all__ = ["Simulation", "sensor_in_view", "simulate", "simulate_targets"]
 
-_LIBRARY = None
+_LIBRARIES: dict = {}
 
 
-def _library():
-    global _LIBRARY
-    if _LIBRARY is None:
+def _library(airframes: bool = False):
+    """The mesh library, built once per process; with ``airframes`` the wider world's meshes are
+    appended after the original ones (which keep their indices)."""
+    if airframes not in _LIBRARIES:
         from liswarm.sim.meshes import build_library
 
-        _LIBRARY = build_library()
-    return _LIBRARY
+        _LIBRARIES[airframes] = build_library(airframes=airframes)
+    return _LIBRARIES[airframes]
 
 
 def _stream_seed(seed: int, *keys: int) -> int:
@@ -44,8 +45,9 @@ class Simulation:
     """
 
     def __init__(self, *, sensor: SensorConfig, seconds: float, seed: int, objects, motion, plan=None,
-                 faults=(), clutter=None, device=None, config=None):
+                 faults=(), clutter=None, device=None, config=None, airframes=False):
         self.config = config
+        self.airframes = bool(airframes)  # cast with the wider world's meshes (liswarm.sim.airframes)
         self.sensor = sensor
         self.seed = int(seed)
         self.frame_period_s = 1.0 / sensor.frame_rate_hz
@@ -129,7 +131,7 @@ class Simulation:
         if self._caster is None:
             from liswarm.sim.raycast import RayCaster
 
-            lib = _library()
+            lib = _library(self.airframes)
             meshes = [(np.asarray(m.vertices), np.asarray(m.faces)) for m in lib.meshes]
             static = None
             if self.clutter is not None:
@@ -139,6 +141,8 @@ class Simulation:
             rad = self._caster.mesh_radius.copy()
             for first in lib.bird.values():
                 rad[first:first + 8] = rad[first:first + 8].max()
+            for v in lib.airframes:  # the wider world's flapping birds likewise
+                rad[v.mesh:v.mesh + v.phases] = rad[v.mesh:v.mesh + v.phases].max()
             self._caster.mesh_radius = rad
         return self._caster
 
@@ -172,14 +176,19 @@ class Simulation:
         rays = caster.rays(n_beams * k_sub)
         two_pi = 2 * math.pi
         wa, wb = two_pi * s.prism_hz[0], two_pi * s.prism_hz[1]
-        wp.launch(
-            k.generate_rosette_beams, dim=n_beams * k_sub,
-            inputs=[wp.vec3(*s.position), wp.mat33(*s.rotation.ravel()), 1.0 / s.points_per_s,
-                    math.fmod(wa * t0, two_pi), math.fmod(wb * t0, two_pi), wa, wb,
-                    math.radians(s.fov_deg) / 4.0, s.beam_divergence_mrad * 1e-3 / 2.0, k_sub,
-                    _stream_seed(self.seed, index, 1)],
-            outputs=[rays["origins"], rays["directions"], rays["times"]], device=caster.device,
-        )
+        if s.model != "rosette18":  # the other scan patterns are generated on the host
+            from liswarm.sim.scan_patterns import fill_rays
+
+            fill_rays(s, rays, t0=t0, beams=n_beams, samples=k_sub, seed=_stream_seed(self.seed, index, 1))
+        else:
+            wp.launch(
+                k.generate_rosette_beams, dim=n_beams * k_sub,
+                inputs=[wp.vec3(*s.position), wp.mat33(*s.rotation.ravel()), 1.0 / s.points_per_s,
+                        math.fmod(wa * t0, two_pi), math.fmod(wb * t0, two_pi), wa, wb,
+                        math.radians(s.fov_deg) / 4.0, s.beam_divergence_mrad * 1e-3 / 2.0, k_sub,
+                        _stream_seed(self.seed, index, 1)],
+                outputs=[rays["origins"], rays["directions"], rays["times"]], device=caster.device,
+            )
         caster.set_items(self._items(t0, t0 + self.frame_period_s))
         caster.cast(rays, frame_duration_s=self.frame_period_s, max_range_m=s.max_range_m)
         wp.launch(
@@ -224,6 +233,10 @@ class Simulation:
 
 def sensor_in_view(sensor: SensorConfig, positions) -> np.ndarray:
     """Whether each position [n, 3] [m] lies in the sensor's field of view and within max range."""
+    if sensor.model != "rosette18":
+        from liswarm.sim.scan_patterns import in_view
+
+        return in_view(sensor, positions)
     rel = np.asarray(positions, dtype=np.float64).reshape(-1, 3) - np.asarray(sensor.position)
     rng = np.linalg.norm(rel, axis=1)
     cos = (rel @ sensor.rotation[:, 0]) / np.maximum(rng, 1e-9)
