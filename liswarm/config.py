@@ -98,6 +98,9 @@ class ClassifyConfig:
     model: str = "pointnet"  # pointnet | knn | svm | random_forest
     weights: str = ""  # empty: the weights shipped with the package
     unknown_below_points: int = 3
+    # a cluster whose calibrated score (weights' temperature) is below this is "unknown"; 0.0 = off,
+    # today's labels exactly (issue 16)
+    unknown_below_score: float = 0.0
     sample_points: int = 64  # points per cluster fed to the network
     # a cluster whose predecessor's label held this many confident frames running keeps it without
     # the network (liswarm/recognition/settled.py); 0 = classify every cluster every frame

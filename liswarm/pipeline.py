@@ -69,6 +69,7 @@ class SwarmPipeline:
             self.config.classify.weights or None,
             device=self.device,
             unknown_below_points=self.config.classify.unknown_below_points,
+            unknown_below_score=self.config.classify.unknown_below_score,
         )
         from liswarm.recognition.settled import SettledLabels
 

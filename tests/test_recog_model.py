@@ -217,9 +217,16 @@ def test_eval_classifier_reports_motion_compensation(tmp_path):
 
     out = tmp_path / "e.json"
     args = ["eval-classifier", "--json", str(out), "--scenes", "1", "--targets", "6", "--train-scenes", "1", "--seed", "5",
-            "--no-downsampling"]
+            "--no-downsampling", "--wide-scenes", "2"]
     assert main(args) == 0
     res = json.loads(out.read_text())
+    # issue 16's sections beside the existing keys
+    for key in ("by_sensor", "by_range_band", "by_family", "by_reflectivity", "calibration", "coverage"):
+        assert key in res, key
+    assert set(res["by_range_band"]) == {"<10", "10-50", "50-100", "100-200", "200-300"}
+    assert set(res["by_reflectivity"]) == {"present", "absent"}
+    assert all("points" in v for v in res["by_sensor"].values())
+    assert 0.0 <= res["calibration"]["rosette_world"]["ece"] <= 1.0 and res["coverage"]["rosette_world"] == 1.0
     m = res["motion_compensation"]
     assert m["with"] == res["nn"]["overall"] and m["without"] == m["report"]["overall"]
     assert m["gain_points"] == pytest.approx(100 * (m["with"] - m["without"]))

@@ -79,7 +79,8 @@ def test_in_view_of_a_spinning_head_and_an_ellipse():
     pts = np.array([[10.0, 0, 1.5], [-10.0, 0, 1.5], [0, 10.0, 12.0], [0, 0, 11.5], [100.0, 0, 1.5], [0, 500.0, 1.5]])
     assert in_view(mid, pts).tolist() == [True, True, True, False, True, False]
     avia = sensor_for("avia", pitch_deg=0.0)
-    assert in_view(avia, np.array([[10.0, 6.0, 1.5], [10.0, 8.0, 1.5], [-10.0, 0, 1.5]])).tolist() == [True, False, False]
+    pts = np.array([[10.0, 6.0, 1.5], [10.0, 8.0, 1.5], [-10.0, 0, 1.5]])
+    assert in_view(avia, pts).tolist() == [True, False, False]
 
 
 def test_unknown_sensor_model_is_an_input_error():

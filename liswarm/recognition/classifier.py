@@ -52,13 +52,23 @@ class Classifier:
 
         self.network = FoldedPointNet(self.model).to(self.device)  # what logits() runs
         self.unknown_below_points = int(meta.get("unknown_below_points", 3))
+        # calibrated scores: softmax(logits / temperature), fitted on held-out scenes
+        # (liswarm/recognition/calibration.py); below unknown_below_score the label is "unknown"
+        self.temperature = float(meta.get("temperature", 1.0))
+        self.unknown_below_score = float(meta.get("unknown_below_score", 0.0))
+        # clusters the network ran on, with and without reflectivity (kept on the device until read)
+        self._paths = None
         self.alpha_features = bool(meta.get("alpha_features", False))
         self.descriptor_names = _descriptor_names(meta)
         self.batch_size = 4096
 
     @classmethod
-    def load(cls, weights=None, *, device=None, unknown_below_points: int | None = None) -> Classifier:
+    def load(cls, weights=None, *, device=None, unknown_below_points: int | None = None,
+             unknown_below_score: float | None = None) -> Classifier:
         """Loads a weights file (None or "" = the weights shipped with liswarm).
+
+        ``unknown_below_score`` (0-1): a cluster whose calibrated score is below it is "unknown"
+        (None: the meta's, else 0 = off).
 
         Raises:
             InputError: the file is missing, not a safetensors file, or not liswarm's PointNet.
@@ -88,6 +98,10 @@ class Classifier:
             raise InputError(f"{path}: classes {meta['classes']!r}, expected {list(CLASSES)}")
         if unknown_below_points is not None:
             meta = dict(meta, unknown_below_points=int(unknown_below_points))
+        if unknown_below_score is not None:
+            if not 0.0 <= float(unknown_below_score) <= 1.0:
+                raise InputError(f"classify.unknown_below_score: must be in [0, 1], got {unknown_below_score!r}")
+            meta = dict(meta, unknown_below_score=float(unknown_below_score))
         return cls(model, meta, device=device)
 
     def logits(self, samples, *, alpha=None):
@@ -111,6 +125,7 @@ class Classifier:
             for a in range(0, len(samples), self.batch_size):
                 b = slice(a, a + self.batch_size)
                 x, mask, has = prepare_points(pts[b], centroid[b], counts[b])
+                self._count_paths(has.any(dim=1))
                 d = global_descriptors(x, mask, has, total[b], rng_m[b], frames[b], velocity[b], centroid[b],
                                        names=self.descriptor_names)
                 if self.alpha_features:
@@ -118,6 +133,19 @@ class Classifier:
                 full = bool((np.asarray(samples.counts[b]) >= x.shape[2]).all())  # host counts: no device sync
                 out.append(self.network(x, mask, d, all_valid=full))
         return torch.cat(out) if out else torch.zeros((0, len(CLASSES)), device=dev)
+
+    def _count_paths(self, has_refl):
+        import torch
+
+        counts = torch.stack([has_refl.sum(), (~has_refl).sum()])
+        self._paths = counts if self._paths is None else self._paths + counts
+
+    @property
+    def reflectivity_paths(self) -> dict:
+        """Clusters classified so far with and without reflectivity (the has_reflectivity
+        descriptor 1 / 0): ``{"with_reflectivity": n, "without_reflectivity": m}``."""
+        w, wo = (0, 0) if self._paths is None else (int(v) for v in self._paths.cpu().tolist())
+        return {"with_reflectivity": w, "without_reflectivity": wo}
 
     def _alpha(self, samples) -> np.ndarray:
         from liswarm.recognition.features import sample_features
@@ -134,8 +162,9 @@ class Classifier:
 
         Returns:
             (labels: str array [C] of "drone" / "bird" / "unknown", scores: float32 [C], the
-            probability of the label; 0 for "unknown", which clusters with fewer than
-            ``unknown_below_points`` accumulated points get).
+            calibrated probability of the label; 0 for "unknown", which clusters with fewer than
+            ``unknown_below_points`` accumulated points get, and clusters whose score is below
+            ``unknown_below_score``, which keep their score).
         """
         import torch
 
@@ -143,13 +172,16 @@ class Classifier:
             return np.zeros(0, dtype="<U7"), np.zeros(0, np.float32)
         rows = len(samples) * int(samples.points.shape[1])
         with _cpu_threads(torch, 1 if self.device.type == "cpu" and rows < PARALLEL_ROWS else None):
-            prob = torch.softmax(self.logits(samples), dim=1)
+            logits = self.logits(samples)
+            prob = torch.softmax(logits if self.temperature == 1.0 else logits / self.temperature, dim=1)
         score, idx = prob.max(dim=1)
         score, idx = score.float().cpu().numpy(), idx.cpu().numpy()
         labels = np.asarray(CLASSES, dtype="<U7")[idx]
         few = np.asarray(samples.point_total) < self.unknown_below_points
         labels[few] = UNKNOWN
         score = np.where(few, 0.0, score).astype(np.float32)
+        if self.unknown_below_score > 0.0:
+            labels[score < self.unknown_below_score] = UNKNOWN
         return labels, score
 
 

@@ -131,6 +131,7 @@ def eval_classifier(
         help="Weights trained on plain accumulation (liswarm train --no-motion-compensation) to score the plain samples; "
              "default: the weights under test.",
     ),
+    wide_scenes: int = typer.Option(40, help="Fresh scenes of the wider world (every sensor and airframe; 0 = skip)."),
     device: str = typer.Option("cpu", help="Device of the network: cpu or cuda:0."),
 ):
     """Evaluate the NN and the kNN/SVM/RF baselines by range, speed and frames accumulated."""
@@ -144,11 +145,12 @@ def eval_classifier(
         raise InputError(f"--segment: unknown value {segment!r} (valid: truth, dbscan)")
     clf = Classifier.load(weights, device=device)
     train_seed = clf.meta.get("train_seed", TRAIN_SEED)
-    if seed in training_seeds(clf.meta):
-        raise InputError(f"--seed: {seed} is a training seed of these weights; evaluate on fresh scenes")
+    if seed in training_seeds(clf.meta) or seed == clf.meta.get("calibration_seed"):
+        raise InputError(f"--seed: {seed} is a training or calibration seed of these weights; evaluate on fresh scenes")
     test = _dataset(seed, scenes, targets, "simulating test scenes", segment=segment)
     known = test.samples.point_total >= clf.unknown_below_points
     results = {"nn": _nn_report(clf, test)}
+    results.update(_wide_sections(clf, test, seed, wide_scenes, targets, segment))
     # baselines: fitted on the training seed's scenes (never the test seed), same features
     base = _dataset(train_seed, train_scenes, targets, "simulating baseline training scenes")
     keep = base.samples.point_total >= clf.unknown_below_points
@@ -168,6 +170,9 @@ def eval_classifier(
         "weights": str(weights or "shipped"),
     }
     _table(results)
+    for world, cal in results["calibration"].items():
+        typer.echo(f"{world}: ECE {cal['ece']:.4f} calibrated (T = {clf.temperature:.3f}), {cal['ece_raw']:.4f} raw; "
+                   f"coverage {cal['coverage']:.4f}")
     if "downsampling" in results:
         d = results["downsampling"]
         # (no backslashes inside f-string expressions: Python 3.11 rejects them)
@@ -182,6 +187,29 @@ def eval_classifier(
     json.parent.mkdir(parents=True, exist_ok=True)
     json.write_text(_json.dumps(results, indent=1))
     typer.echo(f"wrote {json}")
+
+
+def _wide_sections(clf, test, seed, wide_scenes, targets, segment) -> dict:
+    """Calibration and coverage on today's test scenes, and (``wide_scenes`` > 0) the sections by
+    sensor, range band, family and reflectivity on the wider world's scenes of the same seed."""
+    from liswarm.recognition.wide_eval import calibration_report, predictions, wide_report
+
+    out = {"calibration": {"rosette_world": calibration_report(predictions(clf, test), test)},
+           "temperature": clf.temperature, "unknown_below_score": clf.unknown_below_score}
+    if wide_scenes > 0:
+        from functools import partial
+
+        from liswarm.progress import progress
+        from liswarm.recognition.dataset import build_dataset
+
+        wide = build_dataset(seed, wide_scenes, targets_per_scene=targets, segment=segment, wide_every=1,
+                             progress=partial(progress, description="simulating wider-world test scenes"))
+        rep = wide_report(clf, wide)
+        out["calibration"]["wide_world"] = rep.pop("calibration")
+        out["wide_world"] = {"overall": rep.pop("overall"), "scenes": wide_scenes, "samples": len(wide)}
+        out.update(rep)
+    out["coverage"] = {k: v["coverage"] for k, v in out["calibration"].items()}
+    return out
 
 
 def _downsampling_cost(clf, seed, scenes, targets, segment, plain: dict) -> dict:

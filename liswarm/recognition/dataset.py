@@ -46,6 +46,9 @@ class Dataset:
             are used when the object was missed in a frame (``samples.frames``).
         reflectivity: float32 [S], the object's true mean reflectivity (Livox 0-255), or None;
             for analysis only (what an observer knowing it could do), never a model input.
+        family: str [S], airframe family (`liswarm.sim.airframes.FAMILIES`; the default world's
+            drones are "quad", its birds "bird_flap"), or None.
+        sensor: str [S], the scan pattern that saw the sample, or None.
     """
 
     samples: ClusterSamples
@@ -55,6 +58,8 @@ class Dataset:
     scene: np.ndarray
     frames_wanted: np.ndarray
     reflectivity: np.ndarray | None = None
+    family: np.ndarray | None = None
+    sensor: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.label)
@@ -62,7 +67,8 @@ class Dataset:
     def subset(self, index) -> Dataset:
         return Dataset(
             self.samples.subset(index), self.label[index], self.speed[index], self.span[index], self.scene[index],
-            self.frames_wanted[index], None if self.reflectivity is None else self.reflectivity[index],
+            self.frames_wanted[index],
+            *(None if a is None else a[index] for a in (self.reflectivity, self.family, self.sensor)),
         )
 
     @staticmethod
@@ -72,7 +78,8 @@ class Dataset:
             ClusterSamples.concatenate([p.samples for p in parts]), cat([p.label for p in parts]),
             cat([p.speed for p in parts]), cat([p.span for p in parts]), cat([p.scene for p in parts]),
             cat([p.frames_wanted for p in parts]),
-            None if any(p.reflectivity is None for p in parts) else cat([p.reflectivity for p in parts]),
+            *(None if any(getattr(p, f) is None for p in parts) else cat([getattr(p, f) for p in parts])
+              for f in ("reflectivity", "family", "sensor")),
         )
 
 
@@ -243,6 +250,8 @@ def build_dataset(
     *,
     targets_per_scene: int = 6,
     show_every: int = 0,
+    wide_every: int = 0,
+    wide_sensors=None,
     seconds: float = 1.5,
     sample_points: int = 64,
     segment: str = "truth",
@@ -263,6 +272,9 @@ def build_dataset(
         seed: seed of the scenes (training and evaluation use different seeds).
         scenes: number of scenes.
         show_every: every this many scenes one is a small drone show (0 = none).
+        wide_every: every this many scenes (not a show) one is of the wider world
+            (`liswarm.recognition.wide_world`; 0 = none, today's world exactly).
+        wide_sensors: scan patterns of the wider world's scenes (default: all four).
         downsample: optional callable Frame -> Frame (e.g. `VoxelDownsample`).
         device: Warp device of the ray caster and the accumulator ("cpu", "cuda:0").
         progress: optional wrapper of the scene loop, e.g. `liswarm.progress.progress`.
@@ -273,13 +285,22 @@ def build_dataset(
 
     rng = np.random.default_rng(seed)
     sensor = SensorConfig()
-    parts, labels, speeds_out, spans, scene_ids, wanted, refls = [], [], [], [], [], [], []
+    parts, labels, speeds_out, spans, scene_ids, wanted, refls, families, sensors = [], [], [], [], [], [], [], [], []
     for s in (range(scenes) if progress is None else progress(range(scenes), total=scenes)):
+        sensor_name, family = "rosette18", None
         if show_every > 0 and s % show_every == show_every - 1:
             sim, kinds, spd, span, refl, frames = _show_scene(rng, sensor, seconds, device)
+        elif wide_every > 0 and s % wide_every == wide_every - 1:
+            from liswarm.recognition.wide_world import SENSORS, wide_scene
+
+            w = wide_scene(rng, targets_per_scene, seconds, sensors=wide_sensors or SENSORS, device=device)
+            sim, kinds, spd, span, refl, frames = w.sim, w.kinds, w.speed, w.span, w.reflectivity, w.frames()
+            sensor_name, family = w.sensor, w.family
         else:
             sim, kinds, spd, span, refl = _target_scene(rng, sensor, targets_per_scene, seconds, ranges, speeds, device)
             frames = sim.frames()
+        if family is None:  # today's world: quadcopters and flapping birds
+            family = np.where(np.asarray(kinds) == 1, "bird_flap", "quad")
         accs = {
             k: Accumulator(
                 AccumulateConfig(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation, sample_points=sample_points),
@@ -306,10 +327,13 @@ def build_dataset(
                 speeds_out.append(spd[obj])
                 spans.append(span[obj])
                 refls.append(refl[obj])
+                families.append(np.asarray(family)[obj])
+                sensors.append(np.full(len(idx), sensor_name))
                 scene_ids.append(np.full(len(idx), s, np.int32))
                 wanted.append(np.full(len(idx), k, np.int32))
     if not parts:
         raise RuntimeError("build_dataset: the simulated scenes gave no samples")
     samples = ClusterSamples.concatenate(parts)
     return Dataset(samples, np.concatenate(labels).astype(np.int64), np.concatenate(speeds_out),
-                   np.concatenate(spans), np.concatenate(scene_ids), np.concatenate(wanted), np.concatenate(refls))
+                   np.concatenate(spans), np.concatenate(scene_ids), np.concatenate(wanted), np.concatenate(refls),
+                   np.concatenate(families).astype("<U10"), np.concatenate(sensors).astype("<U9"))

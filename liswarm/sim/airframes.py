@@ -69,7 +69,8 @@ def _multirotor(arms: int, *, guards: bool, gear: bool, payload: bool, lights: b
         for side in (-1.0, 1.0):
             parts.append(_box((body * 1.8, 0.012, 0.012), center=(0, side * body * 0.7, -body_h / 2 - 0.12)))
             for fwd in (-1.0, 1.0):
-                parts.append(_box((0.012, 0.012, 0.12), center=(fwd * body * 0.5, side * body * 0.7, -body_h / 2 - 0.06)))
+                strut = (fwd * body * 0.5, side * body * 0.7, -body_h / 2 - 0.06)
+                parts.append(_box((0.012, 0.012, 0.12), center=strut))
     if payload:  # a gimbal camera or a parcel under the body
         parts.append(_box((body * 0.5, body * 0.5, body * 0.4), center=(0, 0, -body_h / 2 - body * 0.25)))
     return trimesh.util.concatenate(parts)

@@ -1,0 +1,41 @@
+"""Issue 16's real case: a Livox Avia, one quadcopter 1.5-2.5 m away, xyz only, 8-20 returns a
+frame, through the whole pipeline with the shipped weights; and a bird of that size."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from liswarm.config import Config
+from liswarm.pipeline import SwarmPipeline
+from liswarm.recognition.wide_world import real_case_scene
+
+
+def _labels(kind, seed, span_m, range_m):
+    scene = real_case_scene(kind, seed=seed, span_m=span_m, range_m=range_m, seconds=2.0)
+    pipe = SwarmPipeline(Config(), device="cpu")
+    labels, returns = [], []
+    for frame in scene.frames():
+        returns.append(int((frame.truth == 0).sum()))
+        assert np.isnan(frame.reflectivity).all()  # xyz only
+        det = pipe.step(frame).detections
+        truth = scene.sim.positions_at([0], frame.time_s)[0]
+        gap = np.linalg.norm(det.position - truth, axis=1) if len(det.position) else np.zeros(0)
+        labels.append(str(det.label[int(np.argmin(gap))]) if len(gap) and gap.min() < 0.5 else "missed")
+    paths = pipe.classifier.reflectivity_paths
+    assert paths["with_reflectivity"] == 0 and paths["without_reflectivity"] > 0
+    return np.array(labels), np.array(returns)
+
+
+@pytest.mark.parametrize("seed,span_m,range_m", [(0, 0.5, 1.5), (1, 0.6, 2.0), (2, 0.7, 2.5)])
+def test_near_quadcopter_without_reflectivity_is_a_drone(seed, span_m, range_m):
+    labels, returns = _labels("drone", seed, span_m, range_m)
+    assert ((returns >= 8) & (returns <= 20)).all(), returns
+    assert (labels == "drone").mean() >= 0.9, dict(zip(*np.unique(labels, return_counts=True)))
+
+
+@pytest.mark.parametrize("seed,span_m,range_m", [(0, 0.5, 1.5), (1, 0.6, 2.0), (2, 0.7, 2.5)])
+def test_near_bird_of_that_size_is_a_bird(seed, span_m, range_m):
+    labels, returns = _labels("bird", seed, span_m, range_m)
+    assert (returns <= 20).all() and np.median(returns) >= 8
+    assert (labels == "bird").mean() >= 0.9, dict(zip(*np.unique(labels, return_counts=True)))
