@@ -4,7 +4,7 @@ Temperature scaling (Guo et al., "On Calibration of Modern Neural Networks", 201
 logits by one scalar T > 0 fitted to minimise the negative log-likelihood on held-out samples;
 the argmax, hence every label, is unchanged, only the scores move so that a score of 0.9 is right
 about 90 % of the time. T is fitted on scenes of a seed the weights never trained on (the
-`fit-calibration` helper below records that seed), stored in the weights' meta JSON as
+`calibrate_weights` records that seed; ``python -m liswarm.recognition.calibration``), stored in the weights' meta JSON as
 ``temperature`` and applied by `Classifier`; a meta without it means T = 1 (the raw softmax).
 
 The expected calibration error (ECE) bins the samples by their score into ``bins`` equal-width
@@ -13,11 +13,15 @@ bins over [0, 1] and sums, weighted by the bin's share of samples, |accuracy - m
 
 from __future__ import annotations
 
+import argparse
+import sys
+
 import numpy as np
 
-__all__ = ["calibrate_weights", "expected_calibration_error", "fit_temperature", "softmax_scores"]
+__all__ = ["CALIBRATION_SEED", "calibrate_weights", "main", "expected_calibration_error", "fit_temperature", "softmax_scores"]
 
 TEMPERATURE_BOUNDS = (0.05, 20.0)
+CALIBRATION_SEED = 16016  # the shipped weights' held-out calibration scenes (never trained or evaluated on)
 
 
 def softmax_scores(logits, temperature: float = 1.0) -> np.ndarray:
@@ -100,3 +104,29 @@ def calibrate_weights(weights, *, seed: int, scenes: int, targets: int = 6, wide
 def _ece(logits, labels, t):
     p = softmax_scores(logits, t)
     return expected_calibration_error(p.max(axis=1), p.argmax(axis=1) == labels)
+
+
+def main(argv=None) -> int:
+    """``python -m liswarm.recognition.calibration --weights W``: fit and store the temperature."""
+    from liswarm.errors import InputError
+
+    p = argparse.ArgumentParser(prog="python -m liswarm.recognition.calibration", description=main.__doc__)
+    p.add_argument("--weights", required=True, help="weights file; its .json meta gains the temperature")
+    p.add_argument("--seed", type=int, default=CALIBRATION_SEED, help="seed of the held-out scenes")
+    p.add_argument("--scenes", type=int, default=40)
+    p.add_argument("--targets", type=int, default=6)
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    args = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(max(args.threads, 1))
+    try:
+        calibrate_weights(args.weights, seed=args.seed, scenes=args.scenes, targets=args.targets)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

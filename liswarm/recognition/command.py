@@ -145,8 +145,10 @@ def eval_classifier(
         raise InputError(f"--segment: unknown value {segment!r} (valid: truth, dbscan)")
     clf = Classifier.load(weights, device=device)
     train_seed = clf.meta.get("train_seed", TRAIN_SEED)
-    if seed in training_seeds(clf.meta) or seed == clf.meta.get("calibration_seed"):
-        raise InputError(f"--seed: {seed} is a training or calibration seed of these weights; evaluate on fresh scenes")
+    if seed in training_seeds(clf.meta):
+        raise InputError(f"--seed: {seed} is a training seed of these weights; evaluate on fresh scenes")
+    if seed == clf.meta.get("calibration_seed"):
+        raise InputError(f"--seed: {seed} is the calibration seed of these weights; evaluate on fresh scenes")
     test = _dataset(seed, scenes, targets, "simulating test scenes", segment=segment)
     known = test.samples.point_total >= clf.unknown_below_points
     results = {"nn": _nn_report(clf, test)}

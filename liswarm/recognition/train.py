@@ -254,6 +254,7 @@ def train_to_folder(
     device: str = "cpu",
     show_every: int = DEFAULT_SHOW_EVERY,
     wide_every: int = 0,
+    lr: float = 2e-3,
     motion_compensation: bool = True,
     widths=DEFAULT_WIDTHS,
     hidden: int = DEFAULT_HIDDEN,
@@ -273,6 +274,7 @@ def train_to_folder(
         show_every: every this many scenes one is a small drone show (0 = lone targets only).
         wide_every: every this many scenes one is of the wider world (every scan pattern and
             airframe family, reflectivity kept, removed or rescaled; 0 = none).
+        lr: peak learning rate (one-cycle); fine-tuning wants less than a fresh start.
         motion_compensation: accumulate the samples motion-compensated (as the pipeline does by
             default); False trains the plain-accumulation model `liswarm eval-classifier` compares.
         epochs: training epochs.
@@ -302,11 +304,11 @@ def train_to_folder(
     log(f"{len(data)} samples ({int((data.label == 0).sum())} drone, {int((data.label == 1).sum())} bird) "
         f"from {scenes} scenes in {sim_s:.0f} s")
     result = train_pointnet(
-        data, epochs=epochs, seed=seed, widths=tuple(widths), hidden=hidden, alpha_features=alpha_features,
+        data, epochs=epochs, lr=lr, seed=seed, widths=tuple(widths), hidden=hidden, alpha_features=alpha_features,
         init_state=init_state, device=device, progress=lambda e, n, loss: log(f"epoch {e}/{n}: loss {loss:.4f}"),
     )
     meta = dict(result.meta, train_seed=seed, train_scenes=scenes, train_targets_per_scene=targets, train_show_every=show_every,
-                train_wide_every=wide_every,
+                train_wide_every=wide_every, train_lr=lr,
                 train_motion_compensation=bool(motion_compensation), train_seeds=sorted(set(seeds + [int(seed)])),
                 train_scenes_total=int(init_meta.get("train_scenes_total", init_meta.get("train_scenes", 0))) + scenes,
                 train_seconds=round(result.seconds, 1), simulate_seconds=round(sim_s, 1), train_device=str(device))
@@ -329,6 +331,7 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (0 = torch's default; 1 is fastest on a busy CPU)")
     p.add_argument("--init", type=Path, default=None, help="start from these weights")
     p.add_argument("--show-every", type=int, default=DEFAULT_SHOW_EVERY, help="every this many scenes a drone show (0 = none)")
+    p.add_argument("--lr", type=float, default=2e-3, help="peak learning rate (one-cycle)")
     p.add_argument("--wide-every", type=int, default=0, help="every this many scenes one of the wider world (0 = none)")
     p.add_argument("--no-motion-compensation", action="store_true", help="train on plain (not motion-compensated) accumulation")
     args = p.parse_args(argv)
@@ -346,7 +349,7 @@ def main(argv=None) -> int:
     try:
         train_to_folder(args.out, scenes=args.scenes, targets=args.targets, epochs=args.epochs, seed=args.seed,
                         device=args.device, widths=widths, hidden=args.hidden, init=args.init, show_every=args.show_every,
-                        wide_every=args.wide_every,
+                        wide_every=args.wide_every, lr=args.lr,
                         motion_compensation=not args.no_motion_compensation, log=lambda s: print(s, flush=True))
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -105,14 +105,15 @@ def _sensor(rng, name):
 def _draw(rng, sensor, variants, count, seconds):
     """Per object: (variant, span, start [3], velocity [3]); birds may bring a flock."""
     from liswarm.sim.airframes import FAMILIES
-    from liswarm.sim.scan_patterns import in_view, pattern
+    from liswarm.sim.scan_patterns import pattern
+    from liswarm.sim.simulation import sensor_in_view
 
     p = pattern(sensor.model)
     origin, R = np.asarray(sensor.position), sensor.rotation
     drones = [v for v in variants if FAMILIES[v.family][0] == "drone"]
     birds = [v for v in variants if FAMILIES[v.family][0] == "bird"]
     far = min(FAR_M.get(sensor.model, RANGE_M[1]), RANGE_M[1])
-    view = (lambda q: in_view(sensor, q[None])[0]) if sensor.model != "rosette18" else None
+    view = lambda q: bool(sensor_in_view(sensor, q[None])[0])  # noqa: E731
     out = []
     while len(out) < count:
         bird = rng.random() < 0.5
@@ -130,13 +131,14 @@ def _draw(rng, sensor, variants, count, seconds):
             d[2] *= 0.3
             cand = d / np.linalg.norm(d) * speed
             a, b = mid - cand * seconds / 2, mid + cand * seconds / 2
-            ok = view is None or (view(a) and view(b))
+            ok = view(a) and view(b)
             if ok and min(np.linalg.norm(a - origin), np.linalg.norm(b - origin)) >= near:
                 vel = cand
                 break
         group = int(rng.integers(3, 7)) if bird and rng.random() < 0.3 else 1  # a flock
         for k in range(min(group, count - len(out))):
-            jitter = rng.normal(0, 1.0 + 0.5 * span, 3) * (k > 0)
+            # flock mates a few metres apart, closer near the sensor so they stay in view
+            jitter = rng.normal(0, min(1.0 + 0.5 * span, 0.03 * r), 3) * (k > 0)
             out.append((v, span * rng.uniform(0.9, 1.1) if k else span, mid + jitter - vel * seconds / 2,
                         vel + rng.normal(0, 0.2, 3) * (k > 0)))
     return out
