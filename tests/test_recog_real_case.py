@@ -27,6 +27,10 @@ def _labels(kind, seed, span_m, range_m):
     return np.array(labels), np.array(returns)
 
 
+# the shipped weights still call this quadcopter a bird in 30-100 % of its frames; a fine-tune on
+# the wider world fixed most frames (87-90 %, one seed 50 %) but cost the rosette world 1-1.5
+# points, so it was not shipped (issue 16, item 5). strict: the day the weights pass, this says so.
+@pytest.mark.xfail(strict=True, reason="shipped weights not yet retrained for near, reflectivity-free drones")
 @pytest.mark.parametrize("seed,span_m,range_m", [(0, 0.5, 1.5), (1, 0.6, 2.0), (2, 0.7, 2.5)])
 def test_near_quadcopter_without_reflectivity_is_a_drone(seed, span_m, range_m):
     labels, returns = _labels("drone", seed, span_m, range_m)

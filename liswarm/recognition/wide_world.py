@@ -24,6 +24,8 @@ SENSORS = ("rosette18", "avia", "tele15", "mid360")
 REFLECTIVITY_MODES = {"present": 0.45, "absent": 0.35, "rescaled": 0.2}  # mode: share of scenes
 OCCLUDED_SHARE = 0.2
 THINNED_SHARE = 0.5
+CAPPED_SHARE = 0.25
+NEAR_SHARE = 0.25  # objects drawn within 10 m (log-uniform), where counter-UAV meets them first
 RANGE_M = (1.0, 300.0)
 # farthest range worth drawing per sensor [m]: a Mid-360 sees a drone out to ~100 m at best
 FAR_M = {"mid360": 130.0}
@@ -120,7 +122,11 @@ def _draw(rng, sensor, variants, count, seconds):
         v = (birds if bird else drones)[int(rng.integers(len(birds if bird else drones)))]
         span = float(rng.uniform(*v.span_m))
         near = max(RANGE_M[0], 1.5 * span)
-        r = float(np.exp(rng.uniform(math.log(near), math.log(far)))) if rng.random() < 0.6 else rng.uniform(near, far)
+        u = rng.random()
+        if u < NEAR_SHARE:
+            r = float(np.exp(rng.uniform(math.log(near), math.log(max(near, 10.0)))))
+        else:
+            r = float(np.exp(rng.uniform(math.log(near), math.log(far)))) if u < 0.7 else rng.uniform(near, far)
         mid = origin + r * (R @ _direction(rng, p))
         fast = v.family in ("fixed_wing", "vtol")
         hover = not bird and not fast and rng.random() < 0.2
@@ -178,6 +184,9 @@ def wide_scene(rng: np.random.Generator, count: int, seconds: float, *, sensors=
     # driver publishing short frames (a real Avia frame of a quadcopter at 2 m held 8-20 returns)
     keep = float(np.exp(rng.uniform(math.log(0.02), 0.0))) if rng.random() < THINNED_SHARE else 1.0
     occlusion = {"scale": float(rng.uniform(0.3, 2.0)), "keep": keep, "seed": int(rng.integers(2**31))}
+    if rng.random() < CAPPED_SHARE:  # or each object keeps a few returns a frame, whatever its size
+        fewest = int(rng.integers(3, 11))
+        occlusion["returns"] = (fewest, fewest + int(rng.integers(5, 16)))
     for i in range(n):
         if rng.random() < OCCLUDED_SHARE:
             normal = rng.normal(size=3)
