@@ -244,6 +244,23 @@ def _show_scene(rng, sensor, seconds, device):
     return sim, kinds, spd, span, refl, sim.frames(start=start, stop=start + window)
 
 
+def _scene(kind, rng, sensor, targets, seconds, ranges, speeds, wide_sensors, device):
+    """(kind [ids], speed, span, reflectivity, frames, sensor name, family [ids]) of one scene:
+    a small drone show, a wider-world scene or today's lone targets."""
+    if kind == "show":
+        _, kinds, spd, span, refl, frames = _show_scene(rng, sensor, seconds, device)
+    elif kind == "wide":
+        from liswarm.recognition.wide_world import SENSORS, wide_scene
+
+        w = wide_scene(rng, targets, seconds, sensors=wide_sensors or SENSORS, device=device)
+        return w.kinds, w.speed, w.span, w.reflectivity, w.frames(), w.sensor, w.family
+    else:
+        sim, kinds, spd, span, refl = _target_scene(rng, sensor, targets, seconds, ranges, speeds, device)
+        frames = sim.frames()
+    # today's world: quadcopters and flapping birds under the 18° rosette
+    return kinds, spd, span, refl, frames, "rosette18", np.where(np.asarray(kinds) == 1, "bird_flap", "quad")
+
+
 def build_dataset(
     seed: int,
     scenes: int,
@@ -273,8 +290,7 @@ def build_dataset(
         scenes: number of scenes.
         show_every: every this many scenes one is a small drone show (0 = none).
         wide_every: every this many scenes (not a show) one is of the wider world
-            (`liswarm.recognition.wide_world`; 0 = none, today's world exactly).
-        wide_sensors: scan patterns of the wider world's scenes (default: all four).
+            (`liswarm.recognition.wide_world`, its ``wide_sensors``; 0 = none: today's world).
         downsample: optional callable Frame -> Frame (e.g. `VoxelDownsample`).
         device: Warp device of the ray caster and the accumulator ("cpu", "cuda:0").
         progress: optional wrapper of the scene loop, e.g. `liswarm.progress.progress`.
@@ -287,27 +303,12 @@ def build_dataset(
     sensor = SensorConfig()
     parts, labels, speeds_out, spans, scene_ids, wanted, refls, families, sensors = [], [], [], [], [], [], [], [], []
     for s in (range(scenes) if progress is None else progress(range(scenes), total=scenes)):
-        sensor_name, family = "rosette18", None
-        if show_every > 0 and s % show_every == show_every - 1:
-            sim, kinds, spd, span, refl, frames = _show_scene(rng, sensor, seconds, device)
-        elif wide_every > 0 and s % wide_every == wide_every - 1:
-            from liswarm.recognition.wide_world import SENSORS, wide_scene
-
-            w = wide_scene(rng, targets_per_scene, seconds, sensors=wide_sensors or SENSORS, device=device)
-            sim, kinds, spd, span, refl, frames = w.sim, w.kinds, w.speed, w.span, w.reflectivity, w.frames()
-            sensor_name, family = w.sensor, w.family
-        else:
-            sim, kinds, spd, span, refl = _target_scene(rng, sensor, targets_per_scene, seconds, ranges, speeds, device)
-            frames = sim.frames()
-        if family is None:  # today's world: quadcopters and flapping birds
-            family = np.where(np.asarray(kinds) == 1, "bird_flap", "quad")
-        accs = {
-            k: Accumulator(
-                AccumulateConfig(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation, sample_points=sample_points),
-                device=device,
-            )
-            for k in frame_counts
-        }
+        kind = "show" if show_every > 0 and s % show_every == show_every - 1 else (
+            "wide" if wide_every > 0 and s % wide_every == wide_every - 1 else "targets")
+        kinds, spd, span, refl, frames, sensor_name, family = _scene(
+            kind, rng, sensor, targets_per_scene, seconds, ranges, speeds, wide_sensors, device)
+        accs = {k: Accumulator(AccumulateConfig(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation,
+                                                sample_points=sample_points), device=device) for k in frame_counts}
         for f, frame in enumerate(frames):
             if downsample is not None:
                 frame = downsample(frame)
