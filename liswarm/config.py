@@ -154,6 +154,9 @@ class ClassifyConfig:
 
     weights: str = ""  # empty: the weights shipped with the package
     unknown_below_points: int = 3
+    # a cluster whose calibrated score (weights' temperature) is below this is "unknown"; 0.0 = off,
+    # today's labels exactly (issue 16)
+    unknown_below_score: float = 0.0
     # a cluster whose predecessor's label held this many confident frames running keeps it without
     # the network (liswarm/recognition/settled.py); 0 = classify every cluster every frame
     settled_frames: int = 5
@@ -164,6 +167,7 @@ class ClassifyConfig:
         c = FieldChecks(self, "classify")
         c.text("weights")
         c.integer("unknown_below_points", low=0)
+        c.number("unknown_below_score", low=0.0, high=1.0)
         c.integer("settled_frames", low=0)
         c.number("settled_score", low=0.0, high=1.0)
         c.integer("settled_recheck_frames", low=1)
