@@ -43,12 +43,14 @@ def _root(
 
 def _register():
     from liswarm import pipeline_command
+    from liswarm.live import command as live_command
     from liswarm.recognition import command as recognition_command
     from liswarm.sim import command as sim_command
 
     app.command("simulate")(sim_command.simulate)
     app.command("run")(pipeline_command.run)
     app.command("demo")(pipeline_command.demo)
+    app.command("replay")(live_command.replay)
     app.command("train")(recognition_command.train)
     app.command("eval-classifier")(recognition_command.eval_classifier)
 

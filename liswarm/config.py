@@ -12,7 +12,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from liswarm.checks import FieldChecks
+from liswarm.checks import FieldChecks, choice
 from liswarm.errors import InputError
 
 try:
@@ -30,6 +30,7 @@ MAX_VOXEL_BANDS = 7  # the downsample kernel's band table
 
 __all__ = [
     "AccumulateConfig",
+    "AlertsConfig",
     "ClassifyConfig",
     "ClusterConfig",
     "Config",
@@ -332,6 +333,56 @@ class SensorConfig:
 
 
 @dataclass
+class AlertsConfig:
+    """Geofence zones and the alerts of ``--alerts`` (`liswarm.live.alerts`).
+
+    In TOML, one ``[[alerts.zones]]`` table a zone: ``name``, ``polygon = [[x, y], ...]`` (world
+    frame [m], >= 3 vertices), optional ``z_min`` / ``z_max`` (altitude band [m]).
+
+    Attributes:
+        zones: the zones, as tables (checked here by `liswarm.live.alerts.Zone.from_config`).
+        classes: track labels that alert ("drone", "bird", "unknown").
+        min_score: rows below this label score do not alert.
+        debounce_frames: frames a change of side must hold before it counts.
+        lost_after_s: a track unseen this long has gone (an exit if it was inside) [s].
+    """
+
+    zones: list = field(default_factory=list)
+    classes: tuple[str, ...] = ("drone",)
+    min_score: float = 0.0
+    debounce_frames: int = 2
+    lost_after_s: float = 2.0
+
+    def __post_init__(self):
+        from liswarm.live.alerts import Zone
+
+        if not isinstance(self.zones, (list, tuple)) or not all(isinstance(z, dict) for z in self.zones):
+            raise InputError(f"alerts.zones: expected a list of tables ([[alerts.zones]]), got {self.zones!r}")
+        self.zones = [dict(z) for z in self.zones]
+        for i, z in enumerate(self.zones):
+            unknown = sorted(set(z) - {"name", "polygon", "z_min", "z_max"})
+            if unknown:
+                raise InputError(f"alerts.zones[{i}]: unknown key {unknown[0]!r} (valid: name, polygon, z_min, z_max)")
+            Zone.from_config(z)
+        names = [z["name"] for z in self.zones]
+        if len(set(names)) != len(names):
+            raise InputError(f"alerts.zones: zone names must differ, got {names}")
+        c = FieldChecks(self, "alerts")
+        if isinstance(self.classes, str) or not isinstance(self.classes, (list, tuple)):
+            raise InputError(f"alerts.classes: expected a list of labels, got {self.classes!r}")
+        self.classes = tuple(choice("alerts.classes", v, ("drone", "bird", "unknown")) for v in self.classes)
+        c.number("min_score", low=0.0, high=1.0)
+        c.integer("debounce_frames", low=1)
+        c.number("lost_after_s", low=0.0, low_open=True)
+
+    def zone_objects(self) -> list:
+        """The zones as `liswarm.live.alerts.Zone` s."""
+        from liswarm.live.alerts import Zone
+
+        return [Zone.from_config(z) for z in self.zones]
+
+
+@dataclass
 class Config:
     """Every section; ``faults.noise_m`` left unset follows ``track.measurement_noise_m``.
 
@@ -348,6 +399,7 @@ class Config:
     faults: FaultConfig = field(default_factory=FaultConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
+    alerts: AlertsConfig = field(default_factory=AlertsConfig)
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -371,7 +423,7 @@ class Config:
 _SECTIONS = {
     "preprocess": PreprocessConfig, "downsample": DownsampleConfig, "cluster": ClusterConfig,
     "accumulate": AccumulateConfig, "classify": ClassifyConfig, "track": TrackConfig, "faults": FaultConfig,
-    "runtime": RuntimeConfig, "sensor": SensorConfig,
+    "runtime": RuntimeConfig, "sensor": SensorConfig, "alerts": AlertsConfig,
 }
 # keys of earlier versions: a config naming one fails with the reason
 _REMOVED = {

@@ -24,7 +24,8 @@ from liswarm.progress import phase, progress
 from liswarm.report.viewer import open_viewer
 from liswarm.run_summary import DroppedRows, stage_stats, track_metrics, versions, write_summary
 from liswarm.sources import Source
-from liswarm.tables import DETECTION_COLUMNS, FAULT_COLUMNS, TRACK_COLUMNS, TRAJECTORY_COLUMNS, CsvTable
+from liswarm.row_filter import TRACK_ROW_MODES, ChangedTrackRows
+from liswarm.tables import DETECTION_COLUMNS, FAULT_COLUMNS, TRACK_COLUMNS, TRAJECTORY_COLUMNS, CsvTable, ParquetParts
 
 __all__ = ["run_pipeline"]
 
@@ -51,11 +52,18 @@ class _RunRecord:
 class _RowWriters:
     """detections.csv, tracks.csv and faults.csv, one frame's rows at a time."""
 
-    def __init__(self, folder: Path, *, flush: bool):
+    def __init__(self, folder: Path, *, flush: bool, track_rows: str = "every", parquet_rotate_s: float | None = None):
         self.flush = flush  # in place: each frame's rows reach the file (a reader follows the run)
-        self.detections = CsvTable(folder / "detections.csv", DETECTION_COLUMNS)
-        self.tracks = CsvTable(folder / "tracks.csv", TRACK_COLUMNS)
+        if parquet_rotate_s is None:
+            self.detections = CsvTable(folder / "detections.csv", DETECTION_COLUMNS)
+            self.tracks = CsvTable(folder / "tracks.csv", TRACK_COLUMNS)
+        else:  # long runs: Parquet parts of parquet_rotate_s seconds each
+            self.detections = ParquetParts(folder, "detections", DETECTION_COLUMNS, parquet_rotate_s)
+            self.tracks = ParquetParts(folder, "tracks", TRACK_COLUMNS, parquet_rotate_s)
         self.faults = CsvTable(folder / "faults.csv", FAULT_COLUMNS)
+        if track_rows not in TRACK_ROW_MODES:
+            raise InputError(f"--track-rows: unknown mode {track_rows!r} (valid: {', '.join(TRACK_ROW_MODES)})")
+        self.changed = ChangedTrackRows() if track_rows == "changed" else None
 
     def write(self, result, record: _RunRecord) -> None:
         index, d = result.index, result.detections
@@ -72,11 +80,13 @@ class _RowWriters:
         if len(shown):
             pos, vel, ids = shown.position, shown.velocity, shown.track_id
             labels = shown.label_names.astype(object)
-            self.tracks.append(
-                time_s=result.time_s, frame=index, track_id=ids,
-                x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2],
-                label=labels, score=shown.score, points=shown.points,
-            )
+            keep = np.ones(len(ids), bool) if self.changed is None else self.changed.keep(shown)  # --track-rows
+            if keep.any():
+                self.tracks.append(
+                    time_s=result.time_s, frame=index, track_id=ids[keep],
+                    x=pos[keep, 0], y=pos[keep, 1], z=pos[keep, 2], vx=vel[keep, 0], vy=vel[keep, 1],
+                    vz=vel[keep, 2], label=labels[keep], score=shown.score[keep], points=shown.points[keep],
+                )
             record.hyp_rows.append(np.column_stack([np.full(len(ids), index), ids, pos]))
             record.hyp_labels.append(labels)
         for ev in result.faults:
@@ -103,6 +113,11 @@ def run_pipeline(
     max_frames: int | None = None,
     rerun_path: str | Path | None = None,
     in_place: bool | None = None,
+    observers: tuple = (),
+    track_rows: str = "every",
+    parquet_rotate_s: float | None = None,
+    rerun_connect: str | None = None,
+    rerun_spawn: bool = False,
 ) -> dict:
     """Runs every frame of ``source`` and writes the outputs; returns the summary dict.
 
@@ -117,6 +132,14 @@ def run_pipeline(
         rerun_path: also write a rerun .rrd recording there.
         in_place: write into ``out_dir`` as the run goes (summary.json ``"complete": false`` until it
             ends) instead of staging it and moving it into place at the end; None = ``source.live``.
+        observers: objects told of each `FrameResult` (``on_frame(result)``) and of the summary
+            before it is written (``finish(summary)``, which may add keys), e.g. the live status
+            line and the zone alerts (`liswarm.live.session`).
+        track_rows: "every" (a row per reported track per frame) or "changed" (only when a track
+            is measured or changes state or label; `liswarm.row_filter`).
+        parquet_rotate_s: write detections and tracks as Parquet parts of this many seconds
+            (`liswarm.tables.ParquetParts`) instead of CSV.
+        rerun_connect, rerun_spawn: a live Rerun view (`liswarm.report.viewer.open_viewer`).
 
     Raises:
         InputError: an unusable output folder, a bad input, or no frame at all.
@@ -126,11 +149,17 @@ def run_pipeline(
     check_output_folder(out_dir, option="output folder")
     folder = OutputFolder(out_dir, in_place=source.live if in_place is None else in_place)
     try:
+        viewer = open_viewer(rerun_path, connect=rerun_connect, spawn=rerun_spawn)
+        writers = _RowWriters(folder.path, flush=folder.in_place, track_rows=track_rows,
+                              parquet_rotate_s=parquet_rotate_s)
         summary = _run(source, folder, config, device=device, show_progress=show_progress, report=report,
-                       max_frames=max_frames, rerun_path=rerun_path)
+                       max_frames=max_frames, writers=writers, viewer=viewer, observers=tuple(observers))
     except BaseException:
         folder.discard()
         raise
+    finally:
+        if source.receiver is not None:
+            source.receiver.close()
     folder.commit()
     if summary["interrupted"]:
         raise Interrupted(summary["frames"])
@@ -138,23 +167,24 @@ def run_pipeline(
 
 
 def _run(source: Source, folder: OutputFolder, config: Config, *, device, show_progress: bool, report: bool,
-         max_frames: int | None, rerun_path) -> dict:
+         max_frames: int | None, writers: _RowWriters, viewer, observers: tuple) -> dict:
     out = folder.path
     write_config(config, out)
     if folder.in_place:
         write_summary(out / "summary.json", {"input": source.description, "complete": False, "interrupted": False})
     with phase("loading the pipeline", enabled=show_progress):
         pipeline = SwarmPipeline(config, device=device, plan=source.plan)
-    viewer = open_viewer(rerun_path)
     wall0 = time.perf_counter()
-    writers = _RowWriters(out, flush=folder.in_place)
     try:
-        record = _frame_loop(pipeline, source, writers, viewer, max_frames=max_frames, show_progress=show_progress)
+        record = _frame_loop(pipeline, source, writers, viewer, observers, max_frames=max_frames,
+                             show_progress=show_progress and not source.live)  # live: a status line instead
     finally:
         writers.close()
         viewer.close()
-    if record.frames == 0 and not record.interrupted:
-        raise InputError(f"{source.description}: no frames to process")
+        if source.receiver is not None:
+            source.receiver.close()
+    if record.frames == 0 and not record.interrupted and not source.live:
+        raise InputError(f"{source.description}: no frames to process")  # live: summary.json says what came
     message = record.dropped.message()
     if message:
         import sys
@@ -165,10 +195,14 @@ def _run(source: Source, folder: OutputFolder, config: Config, *, device, show_p
     with phase("trajectories", enabled=show_progress):
         trajectories = _write_trajectories(out / "trajectories.csv", _offline_tracks(pipeline.tracker), config)
     summary = _summary(source, record, pipeline, config, wall0)
+    if source.receiver is not None:
+        summary["live"] = source.receiver.stats.as_dict()
+    for observer in observers:
+        observer.finish(summary)
     if not record.interrupted:  # metrics of part of a show against the whole show's truth mislead
         _score(summary, source, record, trajectories, show_progress=show_progress)
     write_summary(out / "summary.json", summary)
-    if report and not record.interrupted:
+    if report and not record.interrupted and record.frames:
         from liswarm.report.figures import write_report
 
         hyps, labels = record.hyps()
@@ -178,7 +212,8 @@ def _run(source: Source, folder: OutputFolder, config: Config, *, device, show_p
     return summary
 
 
-def _frame_loop(pipeline, source: Source, writers: _RowWriters, viewer, *, max_frames, show_progress) -> _RunRecord:
+def _frame_loop(pipeline, source: Source, writers: _RowWriters, viewer, observers: tuple, *, max_frames,
+                show_progress) -> _RunRecord:
     """Every frame through the pipeline into the row writers; Ctrl-C ends it with what was seen."""
     record = _RunRecord()
     total = source.frame_count if max_frames is None else min(source.frame_count or max_frames, max_frames)
@@ -196,6 +231,8 @@ def _frame_loop(pipeline, source: Source, writers: _RowWriters, viewer, *, max_f
                 record.timings.setdefault(name, []).append(ms)
             viewer.log_frame(result.frame, result)
             writers.write(result, record)
+            for observer in observers:
+                observer.on_frame(result)
             record.dropped.add(result.frame)
             record.frames += 1
             record.points += result.points_in

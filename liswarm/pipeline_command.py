@@ -12,10 +12,16 @@ from liswarm.errors import InputError
 __all__ = ["demo", "run"]
 
 
-INPUT_HELP = ("Recording file, folder of frames (*.pcd …), a `liswarm simulate` folder, or a scenario to "
-              "simulate: sim:drones=500,seconds=10")
+INPUT_HELP = ("Recording file, folder of frames (*.pcd …), a `liswarm simulate` folder, a scenario to "
+              "simulate (sim:drones=500,seconds=10), or udp://HOST:PORT (Livox packets, live)")
 OUT_HELP = "Output folder (created; the outputs of an earlier run in it are replaced)."
 DEVICE_HELP = "cpu or cuda:0 (default: Warp's default device)."
+LIVE_HELP = {
+    "alerts": "Write JSON-line alerts (track confirmed, zone entry/exit, fault) to PATH or udp://HOST:PORT.",
+    "track_rows": "tracks rows: every (each reported track each frame) or changed (when measured or changed).",
+    "parquet": "Write detections and tracks as Parquet parts of this many seconds each, not CSV [s].",
+    "connect": "A live Rerun view: connect to a running viewer at ADDR (viz extra).",
+}
 
 
 def _check_positive(name: str, value: float) -> None:
@@ -56,17 +62,30 @@ def run(
     no_report: bool = typer.Option(False, "--no-report", help="Skip the PNG/HTML report."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar, phase lines or table."),
     rerun: Optional[Path] = typer.Option(None, "--rerun", help="Also write a rerun .rrd recording (viz extra)."),
+    sdk: Optional[int] = typer.Option(None, "--sdk", help="udp:// input: Livox SDK 1 or 2 (default: by header)."),
+    duration: Optional[float] = typer.Option(None, "--duration", help="udp:// input: stop after this long [s]."),
+    alerts: Optional[str] = typer.Option(None, "--alerts", help=LIVE_HELP["alerts"]),
+    track_rows: str = typer.Option("every", "--track-rows", help=LIVE_HELP["track_rows"]),
+    parquet_rotate_s: Optional[float] = typer.Option(None, "--parquet-rotate-s", help=LIVE_HELP["parquet"]),
+    rerun_connect: Optional[str] = typer.Option(None, "--rerun-connect", help=LIVE_HELP["connect"]),
+    rerun_spawn: bool = typer.Option(False, "--rerun-spawn", help="A live Rerun view in a new viewer (viz extra)."),
 ):
     """Detect, recognise and track every drone of INPUT; write CSVs, summary.json and a report."""
     from liswarm.config import load_config
     from liswarm.device import resolve_device
     from liswarm.errors import Interrupted
+    from liswarm.live.command import check_output_options, level_live_source, live_options, run_observers
     from liswarm.output_folder import check_output_folder
     from liswarm.outputs import run_pipeline
     from liswarm.progress import phase
     from liswarm.sources import open_source
 
     _check_positive("--frame-rate", frame_rate)
+    live = live_options(input, sdk=sdk, duration_s=duration)
+    check_output_options(track_rows=track_rows, parquet_rotate_s=parquet_rotate_s)
+    from liswarm.report.viewer import check_viewer
+
+    check_viewer(rerun, connect=rerun_connect, spawn=rerun_spawn)
     if max_frames is not None and max_frames < 1:
         raise InputError(f"--max-frames: must be >= 1, got {max_frames}")
     _check_reader(reader)
@@ -74,11 +93,14 @@ def run(
     cfg = load_config(config)
     dev = resolve_device(device)
     with phase(f"opening {input}", enabled=not quiet):
-        source = open_source(input, frame_period_s=1.0 / frame_rate, reader=reader, device=dev)
+        source = open_source(input, frame_period_s=1.0 / frame_rate, reader=reader, device=dev, **live)
     cfg = cfg.with_sensor(source.sensor)  # a simulate folder's pose fills in an unset [sensor]
+    source, cfg = level_live_source(source, cfg, show=not quiet)  # a live sensor's gravity vector
     try:
         summary = run_pipeline(source, out, config=cfg, device=dev, show_progress=not quiet, report=not no_report,
-                               max_frames=max_frames, rerun_path=rerun)
+                               max_frames=max_frames, rerun_path=rerun, rerun_connect=rerun_connect,
+                               rerun_spawn=rerun_spawn, track_rows=track_rows, parquet_rotate_s=parquet_rotate_s,
+                               observers=run_observers(source, cfg, alerts=alerts, quiet=quiet))
     except Interrupted as exc:
         raise _interrupted(exc) from None
     if not quiet:

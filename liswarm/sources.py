@@ -30,6 +30,8 @@ class Source:
             (simulated input); `Config.with_sensor` makes it the run's [sensor] section.
         live: frames arrive as they happen, with no end known (a sensor stream): a run writes its
             outputs in place as it goes (`liswarm.outputs.run_pipeline`).
+        receiver: the live receiver (`liswarm.live.receiver.UdpReceiver`) of a udp:// input: its
+            `LiveStats` go into summary.json and the run closes it at its end.
     """
 
     frames: Iterable
@@ -40,6 +42,7 @@ class Source:
     plan: object | None = None
     sensor: object | None = None
     live: bool = False
+    receiver: object | None = None
 
 
 def parse_scenario_spec(spec: str) -> dict:
@@ -128,14 +131,30 @@ def _recording(folder: Path, *, frame_period_s: float, reader) -> Source:
     )
 
 
-def open_source(input: str, *, frame_period_s: float = 0.1, reader: str | None = None, device=None) -> Source:
+def _udp(url: str, *, frame_period_s: float, **live_options) -> Source:
+    from liswarm.live import open_udp_source
+
+    receiver = open_udp_source(url, frame_rate=1.0 / frame_period_s, **live_options)
+    return Source(frames=receiver.frames, frame_count=None, description=receiver.description, live=True,
+                  receiver=receiver)
+
+
+def open_source(input: str, *, frame_period_s: float = 0.1, reader: str | None = None, device=None,
+                **live_options) -> Source:
     """Opens INPUT of `liswarm run`.
 
+    Args:
+        input: a path, ``sim:...`` or ``udp://HOST:PORT`` (Livox packets received live).
+        live_options: for udp:// input, `liswarm.live.open_udp_source` options (sdk, duration_s, ...).
+
     Raises:
-        InputError: missing path, empty folder, unknown reader or scenario parameter.
+        InputError: missing path, empty folder, unknown reader or scenario parameter, an address
+            that cannot be bound.
     """
     if input.startswith("sim:") or input == "sim":
         return _simulated(input, device=device)
+    if input.startswith("udp://"):
+        return _udp(input, frame_period_s=frame_period_s, **live_options)
     path = Path(input)
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")

@@ -26,6 +26,7 @@ __all__ = [
     "TRACK_COLUMNS",
     "TRAJECTORY_COLUMNS",
     "CsvTable",
+    "ParquetParts",
     "read_table",
     "write_table",
 ]
@@ -81,6 +82,74 @@ class CsvTable:
 
     def close(self) -> None:
         self._fh.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class ParquetParts:
+    """A table written as Parquet parts rotated by time: ``NAME.part-00000.parquet``, ...
+
+    For long (live) runs, where one CSV would grow without end: a part holds the rows of
+    ``rotate_s`` seconds of data time (the ``time_s`` column; a call's rows never straddle two
+    parts), and is written (readable) when the next part starts or at `close`. The same
+    append/flush/close as `CsvTable`; read the parts back in name order.
+
+    Args:
+        folder: where the parts go.
+        name: table name ("tracks": tracks.part-00000.parquet).
+        columns: the layout, one of the tuples above (the CSV's columns, in order).
+        rotate_s: data time a part spans [s] (> 0).
+    """
+
+    def __init__(self, folder: str | Path, name: str, columns: tuple[str, ...], rotate_s: float):
+        from liswarm.io._common import optional_import
+
+        if not (rotate_s > 0 and np.isfinite(rotate_s)):
+            raise InputError(f"--parquet-rotate-s: must be a positive number of seconds, got {rotate_s!r}")
+        self._pa = optional_import("pyarrow", "Parquet")
+        self._pq = optional_import("pyarrow.parquet", "Parquet")
+        self.folder, self.name, self.columns, self.rotate_s = Path(folder), name, columns, float(rotate_s)
+        self.row_count, self.parts = 0, []
+        self._rows: list[dict] = []
+        self._start: float | None = None
+
+    def append(self, **columns) -> None:
+        """Appends rows (as `CsvTable.append`); starts a new part once ``rotate_s`` of data time is held."""
+        missing = set(self.columns) - set(columns)
+        if missing:
+            raise KeyError(f"{self.name}: missing columns {sorted(missing)}")
+        n = max(np.size(columns[c]) for c in self.columns)
+        rows = {c: np.broadcast_to(np.atleast_1d(np.asarray(columns[c])), (n,)) for c in self.columns}
+        t = float(np.min(rows["time_s"])) if n else None
+        if t is not None and self._start is not None and t - self._start >= self.rotate_s:
+            self._write_part()
+        if self._start is None:
+            self._start = t
+        self._rows.append(rows)
+        self.row_count += n
+
+    def _write_part(self) -> None:
+        if not self._rows:
+            return
+        pa = self._pa
+        cols = {}
+        for c in self.columns:
+            value = np.concatenate([r[c] for r in self._rows])
+            cols[c] = pa.array(value.astype(str) if value.dtype == object else value)
+        path = self.folder / f"{self.name}.part-{len(self.parts):05d}.parquet"
+        self._pq.write_table(pa.table(cols), str(path))
+        self.parts.append(path)
+        self._rows, self._start = [], None
+
+    def flush(self) -> None:
+        """Nothing until a part is complete: a Parquet file is readable only once written whole."""
+
+    def close(self) -> None:
+        self._write_part()
 
     def __enter__(self):
         return self

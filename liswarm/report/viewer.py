@@ -12,7 +12,7 @@ import numpy as np
 
 from liswarm.errors import InputError
 
-__all__ = ["NullViewer", "RerunRecorder", "open_viewer"]
+__all__ = ["NullViewer", "RerunRecorder", "check_viewer", "open_viewer"]
 
 
 class NullViewer:
@@ -26,15 +26,21 @@ class NullViewer:
 
 
 class RerunRecorder:
-    """Writes raw points, cluster centroids and track positions per frame to a .rrd file."""
+    """Logs raw points, cluster centroids and track positions per frame to a .rrd file and/or a
+    live Rerun viewer (``connect``: a running viewer's address; ``spawn``: start one)."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path | None = None, *, connect: str | None = None, spawn: bool = False):
         import rerun as rr
 
         self._rr = rr
-        self.path = Path(path)
+        self.path = None if path is None else Path(path)
         self._rec = rr.RecordingStream("liswarm")
-        self._rec.save(str(self.path))
+        if spawn:
+            self._rec.spawn()
+        elif connect is not None:
+            self._rec.connect_grpc(connect)
+        if self.path is not None:
+            self._rec.save(str(self.path))
 
     def log_frame(self, frame, result) -> None:
         rr, rec = self._rr, self._rec
@@ -56,12 +62,30 @@ class RerunRecorder:
         self._rec.flush()
 
 
-def open_viewer(rerun_path: str | Path | None):
-    """A `RerunRecorder` writing ``rerun_path``, or a `NullViewer` when it is None."""
-    if rerun_path is None:
-        return NullViewer()
+def check_viewer(rerun_path: str | Path | None, *, connect: str | None = None, spawn: bool = False) -> bool:
+    """Whether a view is asked for; checked before any work starts.
+
+    Raises:
+        InputError: a view asked for without the viz extra (rerun-sdk; the message names the
+            option), or a recording and a live view at once.
+    """
+    if rerun_path is None and connect is None and not spawn:
+        return False
+    if rerun_path is not None and (connect is not None or spawn):
+        raise InputError(f"--rerun {rerun_path}: a recording and a live view (--rerun-connect/--rerun-spawn) "
+                         "cannot be combined; choose one")
+    option = f"--rerun {rerun_path}" if rerun_path is not None else (
+        "--rerun-spawn" if spawn else f"--rerun-connect {connect}")
     try:
         import rerun  # noqa: F401
     except ImportError:
-        raise InputError(f"--rerun {rerun_path}: needs the viz extra (pip install 'liswarm[viz]')") from None
-    return RerunRecorder(rerun_path)
+        raise InputError(f"{option}: needs the viz extra (rerun-sdk: pip install 'liswarm[viz]')") from None
+    return True
+
+
+def open_viewer(rerun_path: str | Path | None, *, connect: str | None = None, spawn: bool = False):
+    """A `RerunRecorder` (an .rrd at ``rerun_path``, a live view at ``connect`` or a spawned
+    viewer), or a `NullViewer` when none is asked for (`check_viewer` raises for a bad request)."""
+    if not check_viewer(rerun_path, connect=connect, spawn=spawn):
+        return NullViewer()
+    return RerunRecorder(rerun_path, connect=connect, spawn=spawn)
