@@ -214,3 +214,37 @@ def test_level_from_gravity_against_the_sensor_rotation(rng):
     for bad in [(0, 0, 0), (np.nan, 0, 1), (1, 2)]:
         with pytest.raises(InputError, match="accel_g"):
             level_from_gravity(bad)
+
+
+def test_a_drone_crossing_a_zone_gives_one_entry_and_one_exit(tmp_path):
+    """A simulated drone flies across a zone: --alerts writes exactly one entry and one exit."""
+    from liswarm.config import AlertsConfig
+    from liswarm.live.session import RunAlerts
+    from liswarm.sim import SensorConfig as SimSensor
+    from liswarm.sim import TargetSpec, simulate_targets
+    from liswarm.sources import Source
+
+    # sensor at the origin looking along +x, level: its frame is the world frame
+    sim = simulate_targets([TargetSpec(kind="drone", span_m=0.6, position=(40.0, -4.0, 0.0), velocity=(0.0, 3.2, 0.0))],
+                           seconds=2.5, sensor=SimSensor(position=(0.0, 0.0, 0.0), pitch_deg=0.0), seed=1)
+    zone = {"name": "yard", "polygon": [[30.0, -1.0], [50.0, -1.0], [50.0, 1.0], [30.0, 1.0]], "z_min": -5.0,
+            "z_max": 5.0}
+    from liswarm.config import PreprocessConfig, RuntimeConfig
+
+    # no ground in the scene: a RANSAC plane through the drone's own returns would remove it
+    config = Config(preprocess=PreprocessConfig(ground_enabled=False), runtime=RuntimeConfig(streamed=False),
+                    alerts=AlertsConfig(zones=[zone]))
+    source = Source(frames=sim.frames(), frame_count=sim.frame_count, description="one drone crossing")
+    path = tmp_path / "alerts.jsonl"
+    summary = run_pipeline(source, tmp_path / "out", config=config, show_progress=False, report=False,
+                           observers=[RunAlerts(path, config.alerts)])
+    events = [json.loads(line) for line in path.read_text().splitlines()]
+    zone_events = [e for e in events if e["event"] in ("enter", "exit")]
+    assert [e["event"] for e in zone_events] == ["enter", "exit"], events
+    enter, leave = zone_events
+    assert enter["zone"] == leave["zone"] == "yard" and enter["track_id"] == leave["track_id"]
+    assert -1.5 < enter["position_m"][1] < 0.5 and 0.0 < leave["position_m"][1] < 2.0  # debounced: just past the edges
+    assert enter["class"] == "drone" and 0 <= enter["score"] <= 1 and enter["time_s"] < leave["time_s"]
+    confirmed = [e for e in events if e["event"] == "confirmed"]
+    assert len(confirmed) >= 1 and confirmed[0]["time_s"] <= enter["time_s"]
+    assert summary["alerts"] == {"target": str(path), "events": len(events)}
