@@ -19,8 +19,8 @@ from test_live_framing import batches, packets_of
 from liswarm.cli import main
 from liswarm.config import Config, SensorConfig
 from liswarm.io import read_frames, write_frames, write_lvx2
-from liswarm.live.framing import Framer
 from liswarm.live import replay
+from liswarm.live.framing import Framer
 from liswarm.outputs import run_pipeline
 from liswarm.sources import open_source
 

@@ -91,7 +91,7 @@ def replay(
     file: Path = typer.Argument(..., metavar="FILE", help="Any recording liswarm reads (LVX2, PCD folder, ...)."),
     to: str = typer.Option(..., "--to", help="Where to send the packets: udp://HOST:PORT."),
     sdk: int = typer.Option(1, "--sdk", help="Packet protocol: 1 (Livox SDK1) or 2 (Livox SDK2)."),
-    rate: float = typer.Option(1.0, "--rate", help="Pace: 1 = as recorded, 2 = twice as fast, 0 = as fast as possible."),
+    rate: float = typer.Option(1.0, "--rate", help="Pace: 1 = as recorded, 2 = twice as fast, 0 = at once."),
     frame_rate: float = typer.Option(10.0, "--frame-rate", help="Frames per second for folders of frames [Hz]."),
     reader: Optional[str] = typer.Option(None, "--reader", help="Force a reader by name (default: by suffix)."),
 ):
