@@ -83,7 +83,7 @@ def test_name_tables_agree_with_the_stage_registries():
 
 
 @pytest.mark.parametrize("text, message", [
-    ("[nope]\nx = 1\n", r"unknown section \[nope\] \(valid: preprocess, .*sensor\)"),
+    ("[nope]\nx = 1\n", r"unknown section \[nope\] \(valid: preprocess, .*sensor, alerts\)"),
     ("[sensor]\nheight = 1\n", "unknown key sensor.height"),
     ("[classify]\nmodel = 'pointnet'\n", "classify.model was removed"),
     ("[classify]\nsample_points = 64\n", "classify.sample_points was removed .*accumulate.sample_points"),
