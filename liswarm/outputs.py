@@ -89,7 +89,7 @@ class _RowWriters:
                     time_s=result.time_s, frame=index, track_id=ids[keep],
                     x=pos[keep, 0], y=pos[keep, 1], z=pos[keep, 2], vx=vel[keep, 0], vy=vel[keep, 1],
                     vz=vel[keep, 2], label=labels[keep], score=shown.score[keep], points=shown.points[keep],
-                    plan_drone=np.asarray(plan_names, dtype=object)[keep],
+                    plan_drone=np.broadcast_to(np.asarray(plan_names, dtype=object), ids.shape)[keep],
                 )
             record.hyp_rows.append(np.column_stack([np.full(len(ids), index), ids, pos]))
             record.hyp_labels.append(labels)
