@@ -22,7 +22,8 @@ from liswarm.output_folder import OutputFolder, check_output_folder
 from liswarm.pipeline import STAGES, SwarmPipeline
 from liswarm.progress import phase, progress
 from liswarm.report.viewer import open_viewer
-from liswarm.run_summary import DroppedRows, stage_stats, track_metrics, versions, write_summary
+from liswarm.run_summary import (DroppedRows, distinct_drones, live_coverage, row_counts, stage_stats, track_metrics,
+                                 versions, write_summary)
 from liswarm.sources import Source
 from liswarm.tables import DETECTION_COLUMNS, FAULT_COLUMNS, TRACK_COLUMNS, TRAJECTORY_COLUMNS, CsvTable
 
@@ -38,6 +39,9 @@ class _RunRecord:
     timings: dict = field(default_factory=lambda: {name: [] for name in (*STAGES, "total")})
     hyp_rows: list = field(default_factory=list)  # frame, track_id, x, y, z (for metrics and the report)
     hyp_labels: list = field(default_factory=list)
+    hyp_live: list = field(default_factory=list)  # measured (1/0), seconds since the last detection
+    det_rows: list = field(default_factory=list)  # frame, time_s, x, y, z of detections (truth runs: the oracle)
+    keep_detections: bool = False
     fault_events: list = field(default_factory=list)
     dropped: DroppedRows = field(default_factory=DroppedRows)
     interrupted: bool = False
@@ -46,6 +50,15 @@ class _RunRecord:
         hyps = np.concatenate(self.hyp_rows) if self.hyp_rows else np.zeros((0, 5))
         labels = np.concatenate(self.hyp_labels) if self.hyp_labels else np.zeros(0, dtype=object)
         return hyps, labels
+
+    def live(self) -> np.ndarray:
+        """[N, 2] beside `hyps`: measured this frame (1/0), age of the last detection [s]."""
+        return np.concatenate(self.hyp_live) if self.hyp_live else np.zeros((0, 2))
+
+    def detections(self) -> dict:
+        rows = np.concatenate(self.det_rows) if self.det_rows else np.zeros((0, 5))
+        return {"frame": rows[:, 0].astype(np.int64), "time_s": rows[:, 1], "x": rows[:, 2], "y": rows[:, 3],
+                "z": rows[:, 4]}
 
 
 class _RowWriters:
@@ -66,19 +79,24 @@ class _RowWriters:
                 size_x=d.size[:, 0], size_y=d.size[:, 1], size_z=d.size[:, 2],
                 points=d.points, label=d.label, score=d.score,
             )
+            if record.keep_detections:
+                record.det_rows.append(np.column_stack([np.full(len(d.points), index), d.time_s, d.position]))
         # the tracker's arrays as they are: no per-track objects on the way to the CSV
         # confirmed tracks, hit this frame or coasting ("lost")
         shown = result.track_frame.reported()
         if len(shown):
             pos, vel, ids = shown.position, shown.velocity, shown.track_id
             labels = shown.label_names.astype(object)
+            measured = shown.measured.astype(np.int64)  # 1: this frame's detection, 0: coasting prediction
             self.tracks.append(
                 time_s=result.time_s, frame=index, track_id=ids,
                 x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2],
-                label=labels, score=shown.score, points=shown.points,
+                label=labels, score=shown.score, points=shown.points, measured=measured,
+                sigma_m=shown.position_sigma,
             )
             record.hyp_rows.append(np.column_stack([np.full(len(ids), index), ids, pos]))
             record.hyp_labels.append(labels)
+            record.hyp_live.append(np.column_stack([measured, result.time_s - shown.last_measurement_s]))
         for ev in result.faults:
             self.faults.append(time_s=ev.time_s, track_id=ev.track_id, kind=ev.kind, x=ev.x, y=ev.y, z=ev.z,
                                detail=ev.detail)
@@ -166,7 +184,7 @@ def _run(source: Source, folder: OutputFolder, config: Config, *, device, show_p
         trajectories = _write_trajectories(out / "trajectories.csv", _offline_tracks(pipeline.tracker), config)
     summary = _summary(source, record, pipeline, config, wall0)
     if not record.interrupted:  # metrics of part of a show against the whole show's truth mislead
-        _score(summary, source, record, trajectories, show_progress=show_progress)
+        _score(summary, source, record, pipeline, trajectories, show_progress=show_progress)
     write_summary(out / "summary.json", summary)
     if report and not record.interrupted:
         from liswarm.report.figures import write_report
@@ -180,7 +198,7 @@ def _run(source: Source, folder: OutputFolder, config: Config, *, device, show_p
 
 def _frame_loop(pipeline, source: Source, writers: _RowWriters, viewer, *, max_frames, show_progress) -> _RunRecord:
     """Every frame through the pipeline into the row writers; Ctrl-C ends it with what was seen."""
-    record = _RunRecord()
+    record = _RunRecord(keep_detections=source.truth is not None)
     total = source.frame_count if max_frames is None else min(source.frame_count or max_frames, max_frames)
     frames_in = source.frames if max_frames is None else itertools.islice(source.frames, max_frames)
     results = pipeline.run(frames_in)
@@ -219,8 +237,12 @@ def _summary(source: Source, record: _RunRecord, pipeline, config: Config, wall0
         "interrupted": record.interrupted,
         "frames": record.frames,
         "points": int(record.points),
+        # an estimate of distinct drones (not of tracks: a drone's track that broke in two is one drone)
+        "drones": distinct_drones(hyps, np.where(_ever_clutter(hyps[:, 1], labels) if len(hyps) else [],
+                                                 "clutter", labels), record.live()),
         **_label_counts(hyps, labels),
         "tracks": int(len(np.unique(hyps[:, 1]))) if len(hyps) else 0,
+        "track_rows": row_counts(record.live()),
         "faults": len(events),
         "fault_kinds": {k: sum(e.kind == k for e in events) for k in sorted({e.kind for e in events})},
         "dropped_rows": record.dropped.summary(),
@@ -232,14 +254,20 @@ def _summary(source: Source, record: _RunRecord, pipeline, config: Config, wall0
     }
 
 
-def _score(summary: dict, source: Source, record: _RunRecord, trajectories: dict, *, show_progress: bool) -> None:
+def _score(summary: dict, source: Source, record: _RunRecord, pipeline, trajectories: dict, *,
+           show_progress: bool) -> None:
     """Adds MOT metrics and fault matching against the source's truth (when it has one)."""
     if source.truth is not None:
         hyps, labels = record.hyps()
         with phase("tracking metrics (MOT, HOTA)", enabled=show_progress):
-            # exported trajectories (the offline product) and the live filter state (tracks.csv)
+            # exported trajectories (the offline product), the live output (tracks.csv): its measured
+            # rows, their coverage, all its rows as before; and the ceiling of this run's detections
+            live, config = record.live(), pipeline.config
             summary["metrics"] = track_metrics(source.truth, _trajectory_rows(trajectories))
-            summary["metrics_live"] = track_metrics(source.truth, _live_rows(hyps, labels))
+            summary["metrics_live"] = track_metrics(source.truth, _live_rows(hyps, labels, live[:, 0] > 0))
+            summary["live_coverage"] = live_coverage(source.truth, _live_rows(hyps, labels, live[:, 1] <= 1.0))
+            summary["metrics_live_all_rows"] = track_metrics(source.truth, _live_rows(hyps, labels), hota=False)
+            summary["metrics_oracle"] = _oracle_metrics(source.truth, record.detections(), config)
         if summary["metrics"] is None:
             summary["metrics_note"] = "no drone in view: tracking metrics are undefined (null)"
     if source.faults is not None:
@@ -250,28 +278,45 @@ def _score(summary: dict, source: Source, record: _RunRecord, trajectories: dict
 
 
 def _label_counts(hyps: np.ndarray, labels: np.ndarray) -> dict:
-    """Drone and bird tracks, each track counted once by its majority label over its frames (as
-    the offline table decides; a track whose vote changes is not counted as both)."""
+    """Drone, bird and clutter tracks, each track counted once by its majority label over its
+    frames (as the offline table decides; a track whose vote changes is not counted twice).
+    "birds" stays the bird track count, as before."""
     if not len(hyps):
-        return {"drones": 0, "birds": 0}
-    bird, _ = _bird_majority(hyps[:, 1], labels)
-    return {"drones": int(np.sum(~bird)), "birds": int(np.sum(bird))}
+        return {"drone_tracks": 0, "bird_tracks": 0, "clutter_tracks": 0, "birds": 0}
+    bird, inv = _bird_majority(hyps[:, 1], labels)
+    clutter = np.zeros(len(bird), bool)
+    clutter[inv[_ever_clutter(hyps[:, 1], labels)]] = True
+    counts = {"drone_tracks": int(np.sum(~bird & ~clutter)), "bird_tracks": int(np.sum(bird & ~clutter)),
+              "clutter_tracks": int(np.sum(clutter))}
+    return {**counts, "birds": counts["bird_tracks"]}
 
 
 def _bird_majority(track_ids: np.ndarray, labels: np.ndarray):
     """(whether "bird" holds more than half of each track's rows [T], track of each row [N])."""
+    return _majority(track_ids, labels, "bird")
+
+
+def _ever_clutter(track_ids: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Rows [N] of tracks that were labelled clutter in any frame."""
+    track_ids = np.asarray(track_ids)
+    return np.isin(track_ids, track_ids[np.asarray(labels).astype(str) == "clutter"])
+
+
+def _majority(track_ids: np.ndarray, labels: np.ndarray, name: str):
+    """(whether ``name`` holds more than half of each track's rows [T], track of each row [N])."""
     _, inv = np.unique(track_ids, return_inverse=True)
-    bird_share = np.bincount(inv, weights=(np.asarray(labels).astype(str) == "bird").astype(float)) / np.bincount(inv)
-    return bird_share > 0.5, inv
+    share = np.bincount(inv, weights=(np.asarray(labels).astype(str) == name).astype(float)) / np.bincount(inv)
+    return share > 0.5, inv
 
 
 def _offline_tracks(tracker) -> dict:
-    """The tracker's whole-run table (``fill_gaps``), bird tracks (by majority label) left out."""
+    """The tracker's whole-run table (``fill_gaps``), bird tracks (by majority label) and clutter
+    tracks (any row judged clutter: static structure never becomes a drone again) left out."""
     table = tracker.table(fill_gaps=True)
     ids = np.asarray(table["track_id"]).astype(np.int64)
     if len(ids):
         bird, inv = _bird_majority(ids, table["label"])
-        keep = ~bird[inv]
+        keep = ~bird[inv] & ~_ever_clutter(ids, table["label"])
     else:
         keep = np.zeros(0, bool)
     return {k: np.asarray(v)[keep] for k, v in table.items()}
@@ -291,8 +336,22 @@ def _write_trajectories(path: Path, table: dict, config: Config) -> dict:
     return smooth
 
 
-def _live_rows(hyps: np.ndarray, labels: np.ndarray) -> dict:
-    drone = np.asarray(labels).astype(str) != "bird"
+def _oracle_metrics(truth: dict, detections: dict, config: Config) -> dict | None:
+    """The ceiling of this run's detections: truth association, the pipeline's own filling."""
+    from liswarm.eval.oracle import truth_associated_rows
+    from liswarm.tracking.trajectory import export_trajectories
+
+    rows = truth_associated_rows(truth, detections)
+    if len(rows["frame"]):
+        rows = export_trajectories(rows, sigma_frames=config.track.smoothing_sigma_frames)
+    return track_metrics(truth, _trajectory_rows(rows), hota=False)
+
+
+def _live_rows(hyps: np.ndarray, labels: np.ndarray, keep: np.ndarray | None = None) -> dict:
+    """Drone rows of the live output (birds and clutter left out), only where ``keep``."""
+    drone = ~np.isin(np.asarray(labels).astype(str), ("bird", "clutter"))
+    if keep is not None:
+        drone &= keep
     return {"frame": hyps[drone, 0].astype(int), "id": hyps[drone, 1].astype(int),
             "x": hyps[drone, 2], "y": hyps[drone, 3], "z": hyps[drone, 4]}
 

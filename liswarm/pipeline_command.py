@@ -15,6 +15,7 @@ __all__ = ["demo", "run"]
 INPUT_HELP = ("Recording file, folder of frames (*.pcd …), a `liswarm simulate` folder, or a scenario to "
               "simulate: sim:drones=500,seconds=10")
 OUT_HELP = "Output folder (created; the outputs of an earlier run in it are replaced)."
+NO_PLAN_HELP = "Track without the show plan, even where the input has one (plan-free fault detection)."
 DEVICE_HELP = "cpu or cuda:0 (default: Warp's default device)."
 
 
@@ -56,6 +57,7 @@ def run(
     no_report: bool = typer.Option(False, "--no-report", help="Skip the PNG/HTML report."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar, phase lines or table."),
     rerun: Optional[Path] = typer.Option(None, "--rerun", help="Also write a rerun .rrd recording (viz extra)."),
+    no_plan: bool = typer.Option(False, "--no-plan", help=NO_PLAN_HELP),
 ):
     """Detect, recognise and track every drone of INPUT; write CSVs, summary.json and a report."""
     from liswarm.config import load_config
@@ -76,6 +78,8 @@ def run(
     with phase(f"opening {input}", enabled=not quiet):
         source = open_source(input, frame_period_s=1.0 / frame_rate, reader=reader, device=dev)
     cfg = cfg.with_sensor(source.sensor)  # a simulate folder's pose fills in an unset [sensor]
+    if no_plan:
+        source.plan = None
     try:
         summary = run_pipeline(source, out, config=cfg, device=dev, show_progress=not quiet, report=not no_report,
                                max_frames=max_frames, rerun_path=rerun)
@@ -95,6 +99,7 @@ def demo(
     out: Path = typer.Option(Path("liswarm-demo"), "--out", help=OUT_HELP),
     device: Optional[str] = typer.Option(None, "--device", help=DEVICE_HELP),
     rerun: Optional[Path] = typer.Option(None, "--rerun", help="Also write a rerun .rrd recording (viz extra)."),
+    no_plan: bool = typer.Option(False, "--no-plan", help=NO_PLAN_HELP),
 ):
     """Simulate a drone light show (formations, birds, faults), track it and report."""
     from liswarm.config import load_config
@@ -119,7 +124,8 @@ def demo(
     source = Source(
         frames=sim.frames(), frame_count=sim.frame_count,
         description=f"demo show: {drones} drones, {birds} birds, {seconds:g} s, seed {seed}",
-        truth=sim.truth, faults=list(sim.faults), plan=sim.plan, sensor=sim.sensor.config_section(),
+        truth=sim.truth, faults=list(sim.faults), plan=None if no_plan else sim.plan,
+        sensor=sim.sensor.config_section(),
     )
     # the show preset: sparse returns, formations, long holds (liswarm/presets/show.toml)
     try:
@@ -130,6 +136,28 @@ def demo(
     print_summary(summary, out)
 
 
+def _metric_table(summary: dict):
+    """Exported, live (measured rows) and the oracle ceiling of the same run, side by side."""
+    from rich.table import Table
+
+    columns = [("exported", summary.get("metrics")), ("live (measured rows)", summary.get("metrics_live")),
+               ("oracle ceiling", summary.get("metrics_oracle"))]
+    columns = [(name, m) for name, m in columns if m]
+    table = Table(title="tracking vs truth (oracle: truth association of this run's detections)")
+    table.add_column("metric")
+    for name, _ in columns:
+        table.add_column(name, justify="right")
+    for key, fmt in (("mota", "{:.3f}"), ("idf1", "{:.3f}"), ("hota", "{:.3f}"), ("precision", "{:.3f}"),
+                     ("recall", "{:.3f}"), ("id_switches", "{}"), ("hyp_ids", "{}"), ("motp", "{:.3f}")):
+        table.add_row(key if key != "hyp_ids" else "track ids",
+                      *(fmt.format(m[key]) if m.get(key) is not None else "-" for _, m in columns))
+    coverage = summary.get("live_coverage")
+    if coverage:
+        table.add_row("live coverage (seen <= 1 s ago)", *["" if name != columns[1][0] else
+                                                           f"{coverage['coverage']:.3f}" for name, _ in columns])
+    return table
+
+
 def print_summary(summary: dict, out: Path) -> None:
     """A rich table: drones, birds, faults, MOT metrics, stage timings."""
     from rich.console import Console
@@ -137,22 +165,25 @@ def print_summary(summary: dict, out: Path) -> None:
 
     table = Table(title=f"liswarm: {summary['input']}", show_header=False)
     table.add_row("frames / points", f"{summary['frames']} / {summary['points']:,}")
-    table.add_row("drone tracks / bird tracks", f"{summary['drones']} / {summary['birds']}")
+    table.add_row("drones (estimate) / birds", f"{summary['drones']} / {summary['birds']}")
+    counts = [summary.get(f"{kind}_tracks", 0) for kind in ("drone", "bird", "clutter")]
+    table.add_row("tracks: drone / bird / clutter", " / ".join(map(str, counts)))
+    rows = summary.get("track_rows")
+    if rows:
+        table.add_row("tracks.csv rows: measured / coasted", f"{rows['measured']:,} / {rows['coasted']:,}")
     match = summary.get("fault_match")
     if match:
         table.add_row("faults found / injected", f"{match.get('matched', 0)} matched of {match.get('injected', 0)} "
                                                  f"injected ({summary['faults']} reported)")
     else:
         table.add_row("faults reported", str(summary["faults"]))
-    metrics = summary.get("metrics")
-    if "metrics" in summary and metrics is None:
+    if "metrics" in summary and summary["metrics"] is None:
         table.add_row("MOTA / IDF1 / HOTA", "none (no drone in view)")
-    if metrics:
-        hota = metrics.get("hota", float("nan"))
-        table.add_row("MOTA / IDF1 / HOTA", f"{metrics['mota']:.4f} / {metrics['idf1']:.4f} / {hota:.4f}")
-        table.add_row("MOTP \\[m] / ID switches", f"{metrics['motp']:.3f} / {metrics['id_switches']}")
     for name, stat in summary["timings"].items():
         table.add_row(f"{name} \\[ms] median / p95", f"{stat['median_ms']:.2f} / {stat['p95_ms']:.2f}")
     table.add_row("device", summary["device"])
     table.add_row("outputs", str(out))
-    Console().print(table)
+    console = Console()
+    console.print(table)
+    if summary.get("metrics"):
+        console.print(_metric_table(summary))

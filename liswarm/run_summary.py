@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DroppedRows", "json_safe", "stage_stats", "track_metrics", "versions", "write_summary"]
+__all__ = ["DroppedRows", "distinct_drones", "json_safe", "live_coverage", "row_counts", "stage_stats",
+           "track_metrics", "versions", "write_summary"]
 
 
 def json_safe(value, notes: dict | None = None, where: str = ""):
@@ -115,7 +116,7 @@ def stage_stats(samples: dict[str, list[float]]) -> dict:
     }
 
 
-def track_metrics(truth: dict, rows: dict) -> dict | None:
+def track_metrics(truth: dict, rows: dict, *, hota: bool = True) -> dict | None:
     """MOT metrics of drone tracks (rows: frame, id, x, y, z) against the drones the sensor saw
     (`liswarm.eval.truth.observed_drones`); None when it saw none (a scene of birds and clutter:
     MOTA, recall and the rest are undefined)."""
@@ -125,4 +126,45 @@ def track_metrics(truth: dict, rows: dict) -> dict | None:
     drones = observed_drones(truth)
     if not len(drones["frame"]):
         return None
-    return score_tracks(drones, rows)
+    return score_tracks(drones, rows, hota=hota)
+
+
+def live_coverage(truth: dict, fresh_rows: dict) -> dict | None:
+    """Share of the truth drone-frames in which the drone has a live confirmed track whose last
+    detection is at most 1 s old: ``fresh_rows`` are those tracks' rows (frame, id, x, y, z), and a
+    drone-frame counts when one of them is matched to it within 1 m (`score_tracks`' matching,
+    one track to one drone). None without a drone in view."""
+    metrics = track_metrics(truth, fresh_rows, hota=False)
+    if metrics is None:
+        return None
+    return {"coverage": metrics["recall"], "drone_frames": metrics["gt_count"],
+            "covered": metrics["gt_count"] - metrics["misses"], "fresh_s": 1.0, "max_distance_m": 1.0}
+
+
+def row_counts(live: np.ndarray) -> dict:
+    """``track_rows`` of summary.json: tracks.csv rows, measured this frame and coasted apart
+    (live: [N, 2] measured 1/0, seconds since the track's last detection)."""
+    measured = int(np.sum(live[:, 0] > 0)) if len(live) else 0
+    return {"total": int(len(live)), "measured": measured, "coasted": int(len(live)) - measured}
+
+
+def distinct_drones(hyps: np.ndarray, labels: np.ndarray, live: np.ndarray, *, fresh_s: float = 1.0) -> int:
+    """An estimate of how many distinct drones a run saw: the most drone tracks (confirmed, not
+    bird or clutter) alive at once whose last detection is at most ``fresh_s`` old.
+
+    Not the number of tracks: a drone whose track broke and restarted is one drone, and sparse
+    returns break tracks often (a 500-drone show gave 1,101 tracks). Counting at one instant
+    counts each drone once, and the freshness bound keeps tracks coasting on nothing (ghosts of
+    a drone already tracked anew) out. It undercounts a swarm none of whose instants sees every
+    drone within ``fresh_s``, and counts a duplicate track of one drone twice.
+
+    Args:
+        hyps: tracks.csv rows [N, 5] (frame, track_id, x, y, z).
+        labels: label of each row [N].
+        live: [N, 2] measured 1/0, seconds since the track's last detection.
+    """
+    if not len(hyps):
+        return 0
+    drone = ~np.isin(np.asarray(labels).astype(str), ("bird", "clutter")) & (live[:, 1] <= fresh_s)
+    frames = hyps[drone, 0].astype(np.int64)
+    return int(np.bincount(frames - frames.min()).max()) if len(frames) else 0

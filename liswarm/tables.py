@@ -33,7 +33,10 @@ __all__ = [
 # outputs of `liswarm run` / `liswarm demo`
 DETECTION_COLUMNS = ("time_s", "frame", "cluster", "x", "y", "z", "size_x", "size_y", "size_z", "points", "label",
                      "score")
-TRACK_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points")
+# measured: 1 when the row is this frame's detection filtered, 0 when the track coasts on its
+# prediction; sigma_m: the position's standard deviation along any axis [m] (Kalman covariance)
+TRACK_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points",
+                 "measured", "sigma_m")
 FAULT_COLUMNS = ("time_s", "track_id", "kind", "x", "y", "z", "detail")
 TRAJECTORY_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z")
 # a `liswarm simulate` folder (truth.csv takes the simulator's truth columns as they come)

@@ -61,7 +61,8 @@ def test_run_on_pcd_folder_tracks_each_object(pcd_folder, tmp_path):
     for name in ("detections.csv", "tracks.csv", "faults.csv", "summary.json", "config.toml", "trajectories.csv"):
         assert (out / name).is_file(), name
     rows = _read_csv(out / "tracks.csv")
-    assert rows and list(rows[0]) == ["time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points"]
+    assert rows and list(rows[0]) == ["time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score",
+                                      "points", "measured", "sigma_m"]
     last = [r for r in rows if int(r["frame"]) == FRAMES - 1]
     assert len(last) == 3
     truth_last = STARTS + VELOCITIES * (FRAMES - 1) * PERIOD

@@ -14,12 +14,14 @@ import numpy as np
 
 from liswarm.tracking.detections import LABELS
 
-__all__ = ["BIRD", "CONFIRMED", "LABEL_NAMES", "LOST", "STATE_NAMES", "TENTATIVE", "TrackFrame"]
+__all__ = ["BIRD", "CLUTTER", "CONFIRMED", "DRONE", "LABEL_NAMES", "LOST", "STATE_NAMES", "TENTATIVE", "TrackFrame"]
 
 STATE_NAMES = ("tentative", "confirmed", "lost")
 TENTATIVE, CONFIRMED, LOST = range(len(STATE_NAMES))
-LABEL_NAMES = LABELS  # ("drone", "bird", "unknown"): the tracker's vote columns, in order
-BIRD = LABEL_NAMES.index("bird")
+# the tracker's vote columns, in order ("drone", "bird", "unknown"), then "clutter": a track the
+# tracker itself judged static structure (liswarm/tracking/clutter.py); no detection votes for it
+LABEL_NAMES = (*LABELS, "clutter")
+DRONE, BIRD, CLUTTER = (LABEL_NAMES.index(name) for name in ("drone", "bird", "clutter"))
 
 _STATE_STRINGS = np.asarray(STATE_NAMES, dtype="<U9")
 _LABEL_STRINGS = np.asarray(LABEL_NAMES, dtype="<U7")
@@ -45,6 +47,10 @@ class TrackFrame:
         age: frames since birth (1 in the frame of birth) [N] int64.
         measurement: this frame's raw detection position [m], shape [N, 3] (NaN: missed).
         measurement_time: that detection's measurement time [s], [N] (NaN: missed).
+        position_sigma: standard deviation of ``position`` along any axis [m], [N]: the square
+            root of the Kalman position variance predicted to ``time_s`` (the filter's covariance
+            is isotropic, so this is both sqrt(max eigenvalue) and sqrt(trace / 3)); NaN unknown.
+        last_measurement_s: time of the track's latest detection [s], [N] (NaN unknown).
     """
 
     time_s: float
@@ -61,6 +67,14 @@ class TrackFrame:
     age: np.ndarray
     measurement: np.ndarray
     measurement_time: np.ndarray
+    position_sigma: np.ndarray | None = None
+    last_measurement_s: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        # frames built without the filter's covariance (tests, older callers): unknown, NaN
+        for name in ("position_sigma", "last_measurement_s"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, np.full(len(self.track_id), np.nan))
 
     def __len__(self) -> int:
         return len(self.track_id)
@@ -79,7 +93,7 @@ class TrackFrame:
 
     @property
     def label_names(self) -> np.ndarray:
-        """The label of each track as a string ("drone" | "bird" | "unknown"), [N] <U7."""
+        """The label of each track as a string ("drone" | "bird" | "unknown" | "clutter"), [N] <U7."""
         return _LABEL_STRINGS[self.label]
 
     def select(self, keep: np.ndarray) -> TrackFrame:
@@ -87,6 +101,11 @@ class TrackFrame:
         columns = {f.name: getattr(self, f.name)[keep] for f in dataclasses.fields(self)
                    if f.name not in ("time_s", "frame")}
         return TrackFrame(self.time_s, self.frame, **columns)
+
+    @property
+    def measured(self) -> np.ndarray:
+        """Whether each track took a detection this frame (else it coasts on its prediction), [N] bool."""
+        return self.misses == 0
 
     def reported(self) -> TrackFrame:
         """The tracks that go to tracks.csv: confirmed, hit this frame or coasting ("lost")."""

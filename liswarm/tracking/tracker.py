@@ -454,6 +454,9 @@ class Tracker:
         # a detection measured after the frame start is predicted back to it (the mean needs no
         # covariance, so a negative step is fine here)
         x = self.model.propagate(self._x, time_s - self._t)
+        # the position variance the frame time's prediction carries (a coasting track's grows
+        # with its process noise); a detection after the frame start is not shrunk back
+        _, P = self.model.predict(self._x[:, :, :1], self._P, np.maximum(time_s - self._t, 0.0), self._q)
         state = np.where(self._confirmed, np.where(self._misses == 0, 1, 2), 0).astype(np.int8)
         votes = self._votes
         decided = votes[:, :2].sum(axis=1)
@@ -476,6 +479,8 @@ class Tracker:
             age=self._age.copy(),
             measurement=self._meas.copy(),  # the raw detection of this frame (NaN: missed)
             measurement_time=self._meas_t.copy(),
+            position_sigma=np.sqrt(P[:, 0, 0]),
+            last_measurement_s=self._t.copy(),
         )
 
 
