@@ -195,6 +195,12 @@ class TrackConfig:
     new_track_cost: float = 0.0
     clutter_extent_m: float = 0.0  # clusters wider than this, and fragments near them, are clutter (0: off)
     clutter_radius_m: float = 4.0  # … fragments within this distance of a wide cluster
+    # a track is clutter (liswarm/tracking/clutter.py) when its detections stay in a box this wide …
+    clutter_static_m: float = 0.6
+    clutter_min_seen_s: float = 2.0  # … for at least this long, with at least …
+    clutter_min_detections: int = 4  # … this many detections, most of which (clutter_contact_share) …
+    clutter_contact_m: float = 0.6  # … had returns of no detection this close to their box (0: no clutter tracks)
+    clutter_contact_share: float = 0.3  # (tree tops: 0.47-0.72 of their detections touch the canopy)
     smoothing_sigma_frames: float = 1.5
 
     def __post_init__(self):
@@ -208,10 +214,13 @@ class TrackConfig:
             c.integer(name, low=0)
         c.integer("swarm_min_neighbours", low=1)
         for name in ("process_noise", "swarm_radius_m", "swarm_calm_speed_mps", "new_track_cost",
-                     "clutter_extent_m", "clutter_radius_m", "smoothing_sigma_frames"):
+                     "clutter_extent_m", "clutter_radius_m", "smoothing_sigma_frames", "clutter_static_m",
+                     "clutter_min_seen_s", "clutter_contact_m"):
             c.number(name, low=0.0)
         c.number("swarm_calm_noise_ratio", low=0.0, high=1.0, low_open=True)
         c.flag("cascade_refresh")
+        c.integer("clutter_min_detections", low=1)
+        c.number("clutter_contact_share", low=0.0, high=1.0)
 
 
 @dataclass

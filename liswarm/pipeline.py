@@ -121,14 +121,22 @@ class SwarmPipeline:
             keep &= ~near_clutter(np.asarray(clusters.centroid, np.float64), extent,
                                   clutter_extent_m=self.config.track.clutter_extent_m,
                                   radius_m=self.config.track.clutter_radius_m)
+        centroid = np.asarray(clusters.centroid, np.float64)[keep]
+        gap = None
+        if self.config.track.clutter_contact_m > 0:
+            # returns of no detection beside a detection's box: it stands on structure (a tree top)
+            from liswarm.tracking.clutter import background_gap
+
+            gap = background_gap(frame.points, centroid, extent[keep], reach_m=self.config.track.clutter_contact_m)
         detections = Detections(
-            position=np.asarray(clusters.centroid, np.float64)[keep],
+            position=centroid,
             time_s=frame.time_s + np.asarray(clusters.offset_mean_s, np.float64)[keep],
             size=extent[keep],
             points=np.asarray(clusters.count, np.int64)[keep],
             label=np.asarray(labels)[keep],
             score=np.asarray(scores, np.float64)[keep],
             cluster=np.arange(clusters.cluster_count)[keep],
+            background_gap_m=gap,
         )
         track_frame = self.tracker.step(detections, frame.time_s, frame=frame.index)
         timings["track"] = (time.perf_counter() - t0) * 1e3

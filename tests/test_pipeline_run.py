@@ -125,7 +125,8 @@ def test_demo_small_show_writes_outputs_with_truth_metrics(tmp_path, capsys):
         assert key in summary["metrics"]
     assert summary["fault_match"]["injected"] == 4
     assert (out / "report.png").stat().st_size > 10_000 and (out / "report.html").is_file()
-    assert "MOTA" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "mota" in printed and "oracle ceiling" in printed and "coasted" in printed
 
 
 def test_demo_rejects_bad_values(tmp_path, capsys):

@@ -26,6 +26,8 @@ class Detections:
         label: class name per row ("drone" | "bird" | "unknown"), shape [D] str.
         score: classifier confidence of ``label`` in [0, 1], shape [D] float64.
         cluster: cluster index in the frame, shape [D] int64.
+        background_gap_m: gap from the detection's box to the nearest return of no detection [m],
+            shape [D] (`liswarm.tracking.clutter.background_gap`; inf: none near or not measured).
     """
 
     position: np.ndarray
@@ -35,6 +37,7 @@ class Detections:
     label: np.ndarray
     score: np.ndarray
     cluster: np.ndarray
+    background_gap_m: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.position = np.asarray(self.position, dtype=np.float64).reshape(-1, 3)
@@ -50,6 +53,8 @@ class Detections:
             raise InputError(f"detections.label: unknown class {self.label[bad][0]!r} (valid: {', '.join(LABELS)})")
         self.score = _column("score", self.score, count, np.float64)
         self.cluster = _column("cluster", self.cluster, count, np.int64)
+        gap = np.full(count, np.inf) if self.background_gap_m is None else self.background_gap_m
+        self.background_gap_m = _column("background_gap_m", gap, count, np.float64)
         if not np.isfinite(self.position).all():
             raise InputError("detections.position: non-finite coordinate")
         if not np.isfinite(self.time_s).all():

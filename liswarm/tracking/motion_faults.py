@@ -15,7 +15,7 @@ from liswarm.tracking.fault_detector import (
     FAULT_KINDS, FaultDetector, FaultEvent, quiet_nan_warnings, shadowed, unlikely_gap,
 )
 from liswarm.tracking.history import TrackColumns, TrackHistory
-from liswarm.tracking.track_frame import BIRD, CONFIRMED, LOST, TENTATIVE, TrackFrame
+from liswarm.tracking.track_frame import CONFIRMED, LOST, NOT_DRONE, TENTATIVE, TrackFrame
 from liswarm.tracking.tracker import query_workers
 
 __all__ = ["MotionFaultDetector"]
@@ -86,7 +86,7 @@ class MotionFaultDetector(FaultDetector):
         cfg, reported = self.config, self.history.reported
         hit = tracks.misses == 0
         settled = (t - self.history.rows.born_t[rows] >= _SETTLE_S - 1e-9) & (tracks.hits >= cfg.settle_hits)
-        watched = (tracks.state != TENTATIVE) & (tracks.label != BIRD) & settled
+        watched = (tracks.state != TENTATIVE) & ~np.isin(tracks.label, NOT_DRONE) & settled
         fresh = watched & hit  # only a frame with a detection brings evidence
         events: list[FaultEvent] = []
         fall, sudden, sinking = self._fall(tracks, rows, t, fresh)
@@ -111,7 +111,7 @@ class MotionFaultDetector(FaultDetector):
     def _find_parents(self, tracks: TrackFrame, rows, new, t) -> None:
         """A new track born next to a confirmed, currently seen track may be a part of it."""
         settled = t - self.history.rows.born_t[rows] >= _SETTLE_S - 1e-9
-        cand = np.flatnonzero((tracks.state == CONFIRMED) & (tracks.label != BIRD) & settled)
+        cand = np.flatnonzero((tracks.state == CONFIRMED) & ~np.isin(tracks.label, NOT_DRONE) & settled)
         if len(cand) == 0:
             return
         tree = cKDTree(tracks.position[cand])
@@ -127,7 +127,8 @@ class MotionFaultDetector(FaultDetector):
         cfg, prev = self.config, self.history.previous
         rows = self.history.previous_rows[gone]
         lost = prev.select(gone)
-        due = (lost.state == LOST) & (lost.label != BIRD) & ~self.history.reported("vanish")[rows] \
+        due = (lost.state == LOST) & ~np.isin(lost.label, NOT_DRONE) \
+            & ~self.history.reported("vanish")[rows] \
             & (lost.hits >= cfg.vanish_frames) \
             & unlikely_gap(lost.hits, lost.age, lost.misses + 1, cfg.vanish_miss_probability)
         if cfg.vanish_shadow_m > 0 and due.any():
@@ -250,7 +251,7 @@ class MotionFaultDetector(FaultDetector):
     def _neighbour_values(self, tracks: TrackFrame, idx, values) -> np.ndarray:
         """``values`` of the other drone tracks within neighbour_radius_m of each ``idx``,
         shape [len(idx), k, d], NaN where there is no neighbour."""
-        pool = np.flatnonzero((tracks.state != TENTATIVE) & (tracks.label != BIRD))
+        pool = np.flatnonzero((tracks.state != TENTATIVE) & ~np.isin(tracks.label, NOT_DRONE))
         k = min(_NEIGHBOURS + 1, len(pool))
         if k < 2:
             return np.full((len(idx), 1, values.shape[1]), np.nan)
@@ -267,7 +268,8 @@ class MotionFaultDetector(FaultDetector):
         cfg = self.config
         gap = unlikely_gap(tracks.hits, tracks.age, tracks.misses, cfg.vanish_miss_probability)
         # a track seen at least as often as it is now missed was no flicker
-        cand = np.flatnonzero((tracks.state == LOST) & (tracks.misses >= cfg.vanish_frames) & (tracks.label != BIRD)
+        cand = np.flatnonzero((tracks.state == LOST) & (tracks.misses >= cfg.vanish_frames)
+                              & ~np.isin(tracks.label, NOT_DRONE)
                               & (tracks.hits >= cfg.vanish_frames) & ~self.history.reported("vanish")[rows] & gap)
         if len(cand) == 0:
             return []
@@ -288,7 +290,7 @@ class MotionFaultDetector(FaultDetector):
         cfg, born_t = self.config, self.history.rows.born_t
         parent = self.state.parent[rows]
         young = (parent >= 0) & (t - born_t[rows] <= cfg.split_window_s) & (tracks.hits >= 2) \
-            & (tracks.label != BIRD) & ~self.history.reported("split")[rows]
+            & ~np.isin(tracks.label, NOT_DRONE) & ~self.history.reported("split")[rows]
         cand = np.flatnonzero(young)
         if len(cand) == 0:
             return []

@@ -19,7 +19,7 @@ from liswarm.tracking.fault_detector import FAULT_KINDS, FaultDetector, FaultEve
 from liswarm.tracking.history import TrackColumns, TrackHistory
 from liswarm.tracking.plan_fits import FaultFit, PartFit, SlotFits
 from liswarm.tracking.plan_slots import PlanSlots
-from liswarm.tracking.track_frame import BIRD, TrackFrame
+from liswarm.tracking.track_frame import NOT_DRONE, TrackFrame
 
 __all__ = ["PlanFaultDetector"]
 
@@ -206,7 +206,7 @@ class PlanFaultDetector(FaultDetector):
         for n, i in enumerate(off.tolist()):
             explained[n] = reported[r[i]].any() or self._of_faulty(float(mt[i]), m[i])
             self.orphans.append(_OffPlan(float(mt[i]), m[i].copy(), int(tracks.track_id[idx[i]]),
-                                         bool(explained[n]), tracks.label[idx[i]] == BIRD))
+                                         bool(explained[n]), tracks.label[idx[i]] in NOT_DRONE))
         events: list[FaultEvent] = []
         tied = off[(tie[off] >= 0) & ~explained]
         if len(tied):

@@ -14,7 +14,8 @@ import numpy as np
 
 from liswarm.tracking.detections import LABELS
 
-__all__ = ["BIRD", "CLUTTER", "CONFIRMED", "DRONE", "LABEL_NAMES", "LOST", "STATE_NAMES", "TENTATIVE", "TrackFrame"]
+__all__ = ["BIRD", "CLUTTER", "CONFIRMED", "DRONE", "LABEL_NAMES", "LOST", "NOT_DRONE", "STATE_NAMES", "TENTATIVE",
+           "TrackFrame"]
 
 STATE_NAMES = ("tentative", "confirmed", "lost")
 TENTATIVE, CONFIRMED, LOST = range(len(STATE_NAMES))
@@ -22,6 +23,7 @@ TENTATIVE, CONFIRMED, LOST = range(len(STATE_NAMES))
 # tracker itself judged static structure (liswarm/tracking/clutter.py); no detection votes for it
 LABEL_NAMES = (*LABELS, "clutter")
 DRONE, BIRD, CLUTTER = (LABEL_NAMES.index(name) for name in ("drone", "bird", "clutter"))
+NOT_DRONE = (BIRD, CLUTTER)  # labels the fault detectors and the drone outputs leave out
 
 _STATE_STRINGS = np.asarray(STATE_NAMES, dtype="<U9")
 _LABEL_STRINGS = np.asarray(LABEL_NAMES, dtype="<U7")

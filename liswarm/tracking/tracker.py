@@ -22,7 +22,8 @@ from liswarm.errors import InputError
 from liswarm.tracking.assign import assign_components
 from liswarm.tracking.detections import LABELS, Detections
 from liswarm.tracking.models import get_cost, get_motion_model
-from liswarm.tracking.track_frame import STATE_NAMES, TENTATIVE, TrackFrame
+from liswarm.tracking.clutter import ClutterJudge
+from liswarm.tracking.track_frame import CLUTTER, STATE_NAMES, TENTATIVE, TrackFrame
 
 __all__ = ["TABLE_COLUMNS", "Track", "TrackList", "Tracker", "query_workers"]
 
@@ -124,6 +125,15 @@ class Tracker:
         self._points = np.zeros(0, np.int64)
         self._meas = np.zeros((0, 3))  # this frame's detection of each track (NaN: missed)
         self._meas_t = np.zeros(0)
+        # static structure (liswarm/tracking/clutter.py): each track's detected box, first detection
+        # time, detections touching background, and whether it was judged clutter (for good)
+        self._lo, self._hi, self._size = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))
+        self._first_t = np.zeros(0)
+        self._touch = np.zeros(0, np.int64)
+        self._clutter = np.zeros(0, bool)
+        self._judge = ClutterJudge(static_m=config.clutter_static_m, min_seen_s=config.clutter_min_seen_s,
+                                   min_detections=config.clutter_min_detections,
+                                   contact_share=config.clutter_contact_share)
         self._history: list[TrackFrame] = []
         self._last: TrackFrame | None = None  # the last frame
         self._tracks: TrackList | None = TrackList()
@@ -192,6 +202,7 @@ class Tracker:
         np.add.at(self._votes, (track_idx, _label_codes(detections.label[det_idx])),
                   _weights(detections.score[det_idx]))
         self._confirmed |= self._hits >= self.config.confirm_hits
+        self._judge_clutter(detections, track_idx, det_idx)
         # death: tentative tracks give up fast, confirmed ones coast through gaps
         limit = np.where(self._confirmed, self.config.max_missed_frames, self.config.tentative_max_missed)
         self._keep(self._misses <= limit)
@@ -412,11 +423,32 @@ class Tracker:
         self._P[track_idx] = P - gain[:, :, None] * P[:, None, 0, :]
         self._t[track_idx] = det_t
 
+    def _touching(self, detections: Detections, idx: np.ndarray) -> np.ndarray:
+        """1 where a detection touches background structure (`background_gap` ≤ clutter_contact_m)."""
+        return (detections.background_gap_m[idx] <= self.config.clutter_contact_m).astype(np.int64)
+
+    def _judge_clutter(self, detections: Detections, track_idx: np.ndarray, det_idx: np.ndarray) -> None:
+        """Updates each hit track's detected box and contact count, then labels the static tracks
+        that stand on background structure clutter (never a drone again)."""
+        if self.config.clutter_contact_m <= 0 or len(track_idx) == 0:
+            return
+        pos = detections.position[det_idx]
+        self._lo[track_idx] = np.minimum(self._lo[track_idx], pos)
+        self._hi[track_idx] = np.maximum(self._hi[track_idx], pos)
+        self._size[track_idx] = np.maximum(self._size[track_idx], detections.size[det_idx])
+        self._touch[track_idx] += self._touching(detections, det_idx)
+        open_ = track_idx[~self._clutter[track_idx]]
+        found = open_[self._judge.is_clutter(self._lo[open_], self._hi[open_], self._size[open_], self._first_t[open_],
+                                             self._t[open_], self._hits[open_], self._touch[open_])]
+        if len(found):
+            self._judge.remember((self._lo[found] + self._hi[found]) / 2.0)
+            self._clutter[found] = True
+
     def _keep(self, keep: np.ndarray) -> None:
         if keep.all():
             return
         for name in ("_ids", "_x", "_P", "_t", "_q", "_hits", "_misses", "_age", "_confirmed", "_votes", "_points",
-                     "_meas", "_meas_t"):
+                     "_meas", "_meas_t", "_lo", "_hi", "_size", "_first_t", "_touch", "_clutter"):
             setattr(self, name, getattr(self, name)[keep])
 
     def _birth(self, detections: Detections, free: np.ndarray) -> None:
@@ -447,6 +479,12 @@ class Tracker:
         self._points = np.concatenate([self._points, detections.points[free]])
         self._meas = np.concatenate([self._meas, detections.position[free]])
         self._meas_t = np.concatenate([self._meas_t, detections.time_s[free]])
+        self._lo = np.concatenate([self._lo, detections.position[free]])
+        self._hi = np.concatenate([self._hi, detections.position[free]])
+        self._size = np.concatenate([self._size, detections.size[free]])
+        self._first_t = np.concatenate([self._first_t, detections.time_s[free]])
+        self._touch = np.concatenate([self._touch, self._touching(detections, free)])
+        self._clutter = np.concatenate([self._clutter, np.zeros(count, bool)])
 
     def _report(self, time_s: float) -> TrackFrame:
         """The live tracks predicted to the frame time."""
@@ -463,6 +501,8 @@ class Tracker:
         winner = np.where(decided > 0, np.argmax(votes[:, :2], axis=1), 2)
         total = np.where(decided > 0, decided, votes.sum(axis=1))
         share = np.divide(votes[np.arange(len(votes)), winner], total, out=np.zeros(len(votes)), where=total > 0)
+        # judged static structure: clutter whatever the classifier voted (its score: that vote's share)
+        winner = np.where(self._clutter, CLUTTER, winner)
         count = len(self._ids)
         return TrackFrame(
             time_s=time_s,
