@@ -178,8 +178,12 @@ class TrackConfig:
     gate_m: float = 1.5  # hard gate on the distance to the prediction
     gate_sigma: float = 6.5  # and on the Mahalanobis distance (mahalanobis cost only; 5 lost tracks on outliers)
     confirm_hits: int = 3
-    max_missed_frames: int = 10  # a confirmed track coasts this many frames before deletion
-    tentative_max_missed: int = 1  # a tentative one only this many
+    # births weigh evidence over time: confirm_hits detections, each within tentative_max_missed
+    # frames of the last (a far drone returns a point every few frames: 3 hits running never came,
+    # 150-drone show MOTA 0.53 -> 0.82); a confirmed track coasts max_missed_frames before deletion
+    # (its coasted rows are marked measured 0, and the exported table drops its trailing coast)
+    max_missed_frames: int = 50
+    tentative_max_missed: int = 15
     process_noise: float = 2.0  # acceleration spectral density [m²/s³]
     measurement_noise_m: float = 0.15  # centroid noise of one detection [m] (few points at 150-220 m)
     birth_speed_mps: float = 5.0  # velocity spread of a new track [m/s]
