@@ -206,6 +206,10 @@ class TrackConfig:
     clutter_contact_m: float = 0.6  # … had returns of no detection this close to their box (0: no clutter tracks)
     clutter_contact_share: float = 0.3  # (tree tops: 0.47-0.72 of their detections touch the canopy)
     smoothing_sigma_frames: float = 1.5
+    # exported tables: a track starting within link_distance_m of where an ended track's neighbours
+    # (or its own velocity) carried it, at most link_max_gap_frames later, continues it (0: off)
+    link_max_gap_frames: int = 100
+    link_distance_m: float = 0.8
 
     def __post_init__(self):
         c = FieldChecks(self, "track")
@@ -224,6 +228,8 @@ class TrackConfig:
         c.number("swarm_calm_noise_ratio", low=0.0, high=1.0, low_open=True)
         c.flag("cascade_refresh")
         c.integer("clutter_min_detections", low=1)
+        c.integer("link_max_gap_frames", low=0)
+        c.number("link_distance_m", low=0.0, low_open=True)
         c.number("clutter_contact_share", low=0.0, high=1.0)
 
 

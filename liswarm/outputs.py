@@ -326,6 +326,12 @@ def _write_trajectories(path: Path, table: dict, config: Config) -> dict:
     """Writes the smoothed trajectories; returns them (frame, track_id, x, y, z, time_s)."""
     from liswarm.tracking.trajectory import export_trajectories
 
+    if config.track.link_max_gap_frames > 0 and len(table["frame"]):
+        # one drone, one id: a track that starts where an ended one's neighbours carried it continues it
+        from liswarm.tracking.linking import link_tracklets
+
+        table = link_tracklets(table, max_gap_frames=config.track.link_max_gap_frames,
+                               max_distance_m=config.track.link_distance_m)
     rows = {k: np.asarray(table[k]) for k in TRAJECTORY_COLUMNS}
     rows["frame"] = rows["frame"].astype(np.int64)
     rows["track_id"] = rows["track_id"].astype(np.int64)

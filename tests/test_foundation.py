@@ -146,6 +146,7 @@ def test_resolve_device_rejects_unknown_and_absent():
 
 def test_show_preset_loads_by_name_and_differs_from_defaults():
     show = load_config("show")
-    assert show.track != Config().track and show.track.max_missed_frames > Config().track.max_missed_frames
+    # the preset adds the swarm prior (formations) that the defaults leave off
+    assert show.track != Config().track and show.track.swarm_radius_m > Config().track.swarm_radius_m
     with pytest.raises(InputError, match="not found"):
         load_config("no-such-preset")

@@ -44,7 +44,8 @@ class Track:
             "lost" (confirmed, missed this frame, coasting on its prediction).
         position: [m], shape (3,).
         velocity: [m/s], shape (3,).
-        label: class smoothed over the track's history ("drone" | "bird" | "unknown").
+        label: class smoothed over the track's history ("drone" | "bird" | "unknown"), or "clutter"
+            (static structure, liswarm/tracking/clutter.py).
         score: share of the score-weighted votes that the label holds, in [0, 1].
         points: points of this frame's detection (0 when missed).
         hits: frames with a detection since birth.
