@@ -206,6 +206,9 @@ class TrackConfig:
     clutter_contact_m: float = 0.6  # … had returns of no detection this close to their box (0: no clutter tracks)
     clutter_contact_share: float = 0.3  # (tree tops: 0.47-0.72 of their detections touch the canopy)
     smoothing_sigma_frames: float = 1.5
+    # the largest airframe tracked [m]: clusters whose joint box fits it are one detection
+    # (fragments of one drone split just over eps; liswarm/tracking/fragments.py; 0: off)
+    airframe_max_m: float = 1.0
     # exported tables: a track starting within link_distance_m of where an ended track's neighbours
     # (or its own velocity) carried it, at most link_max_gap_frames later, continues it (0: off)
     link_max_gap_frames: int = 100
@@ -230,6 +233,7 @@ class TrackConfig:
         c.integer("clutter_min_detections", low=1)
         c.integer("link_max_gap_frames", low=0)
         c.number("link_distance_m", low=0.0, low_open=True)
+        c.number("airframe_max_m", low=0.0)
         c.number("clutter_contact_share", low=0.0, high=1.0)
 
 

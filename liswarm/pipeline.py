@@ -121,23 +121,25 @@ class SwarmPipeline:
             keep &= ~near_clutter(np.asarray(clusters.centroid, np.float64), extent,
                                   clutter_extent_m=self.config.track.clutter_extent_m,
                                   radius_m=self.config.track.clutter_radius_m)
-        centroid = np.asarray(clusters.centroid, np.float64)[keep]
-        gap = None
+        # fragments of one airframe (split just over eps) join into one detection (host, cluster rows)
+        from liswarm.tracking.fragments import fragment_groups, join_fragments
+
+        lo = np.asarray(clusters.bbox_min, np.float64).reshape(-1, 3)[keep]
+        hi = np.asarray(clusters.bbox_max, np.float64).reshape(-1, 3)[keep]
+        rows = join_fragments(fragment_groups(lo, hi, airframe_max_m=self.config.track.airframe_max_m),
+                              count=np.asarray(clusters.count, np.int64)[keep],
+                              centroid=np.asarray(clusters.centroid, np.float64)[keep],
+                              time_s=frame.time_s + np.asarray(clusters.offset_mean_s, np.float64)[keep],
+                              bbox_min=lo, bbox_max=hi, label=np.asarray(labels)[keep],
+                              score=np.asarray(scores, np.float64)[keep],
+                              cluster=np.arange(clusters.cluster_count)[keep])
         if self.config.track.clutter_contact_m > 0:
             # returns of no detection beside a detection's box: it stands on structure (a tree top)
             from liswarm.tracking.clutter import background_gap
 
-            gap = background_gap(frame.points, centroid, extent[keep], reach_m=self.config.track.clutter_contact_m)
-        detections = Detections(
-            position=centroid,
-            time_s=frame.time_s + np.asarray(clusters.offset_mean_s, np.float64)[keep],
-            size=extent[keep],
-            points=np.asarray(clusters.count, np.int64)[keep],
-            label=np.asarray(labels)[keep],
-            score=np.asarray(scores, np.float64)[keep],
-            cluster=np.arange(clusters.cluster_count)[keep],
-            background_gap_m=gap,
-        )
+            rows["background_gap_m"] = background_gap(frame.points, rows["position"], rows["size"],
+                                                      reach_m=self.config.track.clutter_contact_m)
+        detections = Detections(**rows)
         track_frame = self.tracker.step(detections, frame.time_s, frame=frame.index)
         timings["track"] = (time.perf_counter() - t0) * 1e3
 
