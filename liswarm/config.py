@@ -183,8 +183,12 @@ class TrackConfig:
     gate_m: float = 1.5  # hard gate on the distance to the prediction
     gate_sigma: float = 6.5  # and on the Mahalanobis distance (mahalanobis cost only; 5 lost tracks on outliers)
     confirm_hits: int = 3
-    max_missed_frames: int = 10  # a confirmed track coasts this many frames before deletion
-    tentative_max_missed: int = 1  # a tentative one only this many
+    # births weigh evidence over time: confirm_hits detections, each within tentative_max_missed
+    # frames of the last (a far drone returns a point every few frames: 3 hits running never came,
+    # 150-drone show MOTA 0.53 -> 0.82); a confirmed track coasts max_missed_frames before deletion
+    # (its coasted rows are marked measured 0, and the exported table drops its trailing coast)
+    max_missed_frames: int = 50
+    tentative_max_missed: int = 15
     process_noise: float = 2.0  # acceleration spectral density [m²/s³]
     measurement_noise_m: float = 0.15  # centroid noise of one detection [m] (few points at 150-220 m)
     birth_speed_mps: float = 5.0  # velocity spread of a new track [m/s]
@@ -200,7 +204,20 @@ class TrackConfig:
     new_track_cost: float = 0.0
     clutter_extent_m: float = 0.0  # clusters wider than this, and fragments near them, are clutter (0: off)
     clutter_radius_m: float = 4.0  # … fragments within this distance of a wide cluster
+    # a track is clutter (liswarm/tracking/clutter.py) when its detections stay in a box this wide …
+    clutter_static_m: float = 0.6
+    clutter_min_seen_s: float = 2.0  # … for at least this long, with at least …
+    clutter_min_detections: int = 4  # … this many detections, most of which (clutter_contact_share) …
+    clutter_contact_m: float = 0.6  # … had returns of no detection this close to their box (0: no clutter tracks)
+    clutter_contact_share: float = 0.3  # (tree tops: 0.47-0.72 of their detections touch the canopy)
     smoothing_sigma_frames: float = 1.5
+    # the largest airframe tracked [m]: clusters whose joint box fits it are one detection
+    # (fragments of one drone split just over eps; liswarm/tracking/fragments.py; 0: off)
+    airframe_max_m: float = 1.0
+    # exported tables: a track starting within link_distance_m of where an ended track's neighbours
+    # (or its own velocity) carried it, at most link_max_gap_frames later, continues it (0: off)
+    link_max_gap_frames: int = 100
+    link_distance_m: float = 0.8
 
     def __post_init__(self):
         c = FieldChecks(self, "track")
@@ -213,10 +230,16 @@ class TrackConfig:
             c.integer(name, low=0)
         c.integer("swarm_min_neighbours", low=1)
         for name in ("process_noise", "swarm_radius_m", "swarm_calm_speed_mps", "new_track_cost",
-                     "clutter_extent_m", "clutter_radius_m", "smoothing_sigma_frames"):
+                     "clutter_extent_m", "clutter_radius_m", "smoothing_sigma_frames", "clutter_static_m",
+                     "clutter_min_seen_s", "clutter_contact_m"):
             c.number(name, low=0.0)
         c.number("swarm_calm_noise_ratio", low=0.0, high=1.0, low_open=True)
         c.flag("cascade_refresh")
+        c.integer("clutter_min_detections", low=1)
+        c.integer("link_max_gap_frames", low=0)
+        c.number("link_distance_m", low=0.0, low_open=True)
+        c.number("airframe_max_m", low=0.0)
+        c.number("clutter_contact_share", low=0.0, high=1.0)
 
 
 @dataclass

@@ -34,8 +34,11 @@ __all__ = [
 # outputs of `liswarm run` / `liswarm demo`
 DETECTION_COLUMNS = ("time_s", "frame", "cluster", "x", "y", "z", "size_x", "size_y", "size_z", "points", "label",
                      "score")
+# measured: 1 when the row is this frame's detection filtered, 0 when the track coasts on its
+# prediction; sigma_m: the position's standard deviation along any axis [m] (Kalman covariance);
+# plan_drone: the planned drone the track is tied to ("" when none or without a plan)
 TRACK_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points",
-                 "plan_drone")
+                 "measured", "sigma_m", "plan_drone")
 FAULT_COLUMNS = ("time_s", "track_id", "kind", "x", "y", "z", "detail")
 TRAJECTORY_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z")
 # a `liswarm simulate` folder (truth.csv takes the simulator's truth columns as they come)

@@ -62,7 +62,7 @@ def test_run_on_pcd_folder_tracks_each_object(pcd_folder, tmp_path):
         assert (out / name).is_file(), name
     rows = _read_csv(out / "tracks.csv")
     assert rows and list(rows[0]) == ["time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score",
-                                      "points", "plan_drone"]
+                                      "points", "measured", "sigma_m", "plan_drone"]
     last = [r for r in rows if int(r["frame"]) == FRAMES - 1]
     assert len(last) == 3
     truth_last = STARTS + VELOCITIES * (FRAMES - 1) * PERIOD
@@ -126,7 +126,8 @@ def test_demo_small_show_writes_outputs_with_truth_metrics(tmp_path, capsys):
         assert key in summary["metrics"]
     assert summary["fault_match"]["injected"] == 4
     assert (out / "report.png").stat().st_size > 10_000 and (out / "report.html").is_file()
-    assert "MOTA" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "mota" in printed and "oracle ceiling" in printed and "coasted" in printed
 
 
 def test_demo_rejects_bad_values(tmp_path, capsys):
