@@ -196,6 +196,14 @@ class TrackConfig:
     clutter_extent_m: float = 0.0  # clusters wider than this, and fragments near them, are clutter (0: off)
     clutter_radius_m: float = 4.0  # … fragments within this distance of a wide cluster
     smoothing_sigma_frames: float = 1.5
+    # with a show plan (liswarm/tracking/plan_tracker.py): each planned drone is one track named after
+    # it, its detections found on its slot (identity from the plan, not from motion); off: plan-free
+    plan_aided: bool = True
+    plan_gate_sigma: float = 4.0  # a detection within this many measurement_noise_m of a slot is on it
+    plan_follow_s: float = 1.0  # a drone off its slot (fall, drift, freeze) is followed while seen this recently …
+    plan_follow_gate_m: float = 1.0  # … within this of where it would be [m] …
+    plan_follow_speed_mps: float = 2.0  # … plus this per second unseen (and a free fall below) [m/s]
+    plan_max_missed_frames: int = 50  # a planned drone's track coasts this many frames (it comes back with its id)
 
     def __post_init__(self):
         c = FieldChecks(self, "track")
@@ -212,6 +220,12 @@ class TrackConfig:
             c.number(name, low=0.0)
         c.number("swarm_calm_noise_ratio", low=0.0, high=1.0, low_open=True)
         c.flag("cascade_refresh")
+        c.flag("plan_aided")
+        for name in ("plan_gate_sigma", "plan_follow_gate_m"):
+            c.number(name, low=0.0, low_open=True)
+        c.number("plan_follow_s", low=0.0)
+        c.number("plan_follow_speed_mps", low=0.0)
+        c.integer("plan_max_missed_frames", low=0)
 
 
 @dataclass

@@ -89,8 +89,16 @@ class SwarmPipeline:
         from liswarm.recognition.settled import SettledLabels
 
         self.settled = SettledLabels.from_config(self.config.classify, depth=self.accumulator.depth)
-        self.tracker = Tracker.from_config(self.config.track)
         self.plan = on_recording_clock(plan, self.config.sensor.clock_offset_s)
+        # --- plan-aided tracking (track.plan_aided, with a plan only): each planned drone is one
+        # track, id = its plan row, named after it; the rest goes to a plan-free Tracker inside
+        if self.plan is not None and self.config.track.plan_aided:
+            from liswarm.tracking.plan_tracker import PlanTracker
+
+            self.tracker = PlanTracker.from_config(self.config.track, plan=self.plan)
+        else:
+            self.tracker = Tracker.from_config(self.config.track)
+        # --- end plan-aided tracking
         self.fault_detector = make_fault_detector(self.config.faults, plan=self.plan)
 
     def step(self, frame: Frame) -> FrameResult:
@@ -155,7 +163,9 @@ class SwarmPipeline:
         events = self.fault_detector.update(track_frame)
         plan_slots = faulty_slots = None
         if self.plan is not None:  # read now: the detector's ties move on with the next frame
-            plan_slots = self.fault_detector.tied_slots(track_frame.track_id)
+            # plan-aided: the tracker's own ties (track id = plan row); else the fault detector's
+            ties = self.tracker if hasattr(self.tracker, "tied_slots") else self.fault_detector
+            plan_slots = ties.tied_slots(track_frame.track_id)
             faulty_slots = self.fault_detector.faulty_slots()
         timings["faults"] = (time.perf_counter() - t0) * 1e3
 
