@@ -73,6 +73,7 @@ class PlanTracker:
         self.frame = -1
         self.count = -1  # planned drones (sized on the first frame)
         self._history: list[TrackFrame] = []
+        self._off_history: list[np.ndarray] = []  # per frame: which rows are followed off their slot
         self._last: TrackFrame | None = None
         self._tracks: TrackList | None = TrackList()
 
@@ -128,6 +129,8 @@ class PlanTracker:
         tracks = _concat(self._report(t, P, V), rest)
         if self.keep_history:
             self._history.append(tracks)
+            self._off_history.append(np.r_[self.off[tracks.track_id[:len(tracks) - len(rest)]],
+                                           np.zeros(len(rest), bool)])
         self._last, self._tracks = tracks, None
         return tracks
 
@@ -145,10 +148,11 @@ class PlanTracker:
         codes = [STATE_NAMES.index(state) for state in states]
         real = np.unique(np.concatenate([f.track_id[f.state != TENTATIVE] for f in self._history]
                                         or [np.zeros(0, np.int64)])) if backfill else np.zeros(0, np.int64)
-        out = {name: [] for name in TABLE_COLUMNS}
-        for tracks in self._history:
+        out, out_on = {name: [] for name in TABLE_COLUMNS}, []
+        for tracks, off in zip(self._history, self._off_history):
             keep = np.isin(tracks.state, codes) | ((tracks.state == TENTATIVE) & np.isin(tracks.track_id, real))
             count = int(keep.sum())
+            out_on.append((tracks.track_id < FREE_ID_BASE)[keep] & ~off[keep])
             out["time_s"].append(np.full(count, tracks.time_s))
             out["frame"].append(np.full(count, tracks.frame, np.int64))
             out["label"].append(tracks.label_names[keep])
@@ -161,11 +165,28 @@ class PlanTracker:
                  "points": np.zeros(0, np.int64)}
         table = {name: np.concatenate(parts) if parts else empty.get(name, np.zeros(0)) for name, parts in out.items()}
         if fill_gaps:
-            from liswarm.tracking.trajectory import interpolate_gaps
-
-            filled = interpolate_gaps(table)
-            table = {name: filled[name] for name in TABLE_COLUMNS}
+            table = self._fill_gaps(table, np.concatenate(out_on) if out_on else np.zeros(0, bool))
         return table
+
+    @staticmethod
+    def _fill_gaps(table: dict, on_plan: np.ndarray) -> dict:
+        """`interpolate_gaps`, except that a planned drone's coasting on its slot stays: its slot plus
+        its offset is far closer to where it flew than a straight line (formation changes curve)."""
+        from liswarm.tracking.trajectory import interpolate_gaps
+
+        keep_coast = on_plan & (table["points"] == 0)
+        keys = table["track_id"][keep_coast] * (1 << 32) + table["frame"][keep_coast]
+        marked = dict(table, points=np.where(keep_coast, 1, table["points"]))  # kept "as measured"
+        filled = interpolate_gaps(marked)
+        coasted = np.isin(filled["track_id"].astype(np.int64) * (1 << 32) + filled["frame"].astype(np.int64), keys)
+        filled["points"] = np.where(coasted, 0, filled["points"])
+        # … but not past its last detection (nothing says it was still there)
+        ids, frames, seen = filled["track_id"], filled["frame"], filled["points"] > 0
+        _, inv = np.unique(ids, return_inverse=True)
+        last = np.full(inv.max() + 1 if len(inv) else 0, -1, np.int64)
+        np.maximum.at(last, inv[seen], frames[seen].astype(np.int64))
+        keep = frames <= last[inv]
+        return {name: np.asarray(filled[name])[keep] for name in TABLE_COLUMNS}
 
     # ----------------------------------------------------------------- private
     def _associate(self, detections: Detections, t: float, P: np.ndarray, V: np.ndarray):
@@ -260,8 +281,8 @@ class PlanTracker:
         self.meas_t = np.full(self.count, np.nan)
         self.meas_t[drone] = qt
         score = detections.score[det]
-        codes = np.searchsorted(np.asarray(LABELS), detections.label[det], sorter=np.argsort(LABELS))
-        codes = np.argsort(LABELS)[codes]
+        sorter = np.argsort(LABELS)
+        codes = sorter[np.searchsorted(np.asarray(LABELS), detections.label[det], sorter=sorter)]
         np.add.at(self.votes, (drone, codes), np.where(np.isfinite(score), np.clip(score, 0.0, 1.0), 1.0))
         # a drone unseen for long is on its slot again as far as anyone knows
         self.off &= (t - self.last_t) <= self.config.plan_follow_s
