@@ -8,8 +8,8 @@ match it with a return every few frames). Per frame:
    within ``plan_gate_sigma × measurement_noise_m`` of it at the detection's own time, and with
    the recently seen drones that may have left their slot (fall, drift, freeze: a wide gate
    around where the drone was last seen, stretched down by a fall since then); one optimal
-   assignment (scipy's ``linear_sum_assignment``, per connected part of the gated graph) over
-   both, off-slot pairs costing a gate² more, so a detection on a slot goes to that slot;
+   assignment (scipy's ``linear_sum_assignment``, per connected part of the gated graph) on the
+   slots first, then one of the drones not seen on their slot with the detections left;
 2. update: a planned drone seen on its slot learns its offset from the slot; one seen off it
    follows its detections (last position, velocity from consecutive detections) until it is
    back on its slot or unseen for ``plan_follow_s``;
@@ -196,18 +196,15 @@ class PlanTracker:
         if self.count == 0 or len(usable) == 0:
             return none, none, np.zeros(0, bool)
         q, dt = detections.position[usable], detections.time_s[usable] - t
-        d1, c1, k1 = self._slot_pairs(q, dt, P, V)
+        # round 1: detections on slots; round 2: drones not seen on theirs, with the detections left
+        drone1, det1 = _assign(*self._slot_pairs(q, dt, P, V))
+        left = np.ones(len(usable), bool)
+        left[det1] = False
         d2, c2, k2 = self._follow_pairs(q, detections.time_s[usable], t, P, V)
-        rows = np.concatenate([d1, self.count + d2])  # agents: slot d, then "drone d off its slot"
-        cols = np.concatenate([c1, c2])
-        cost = np.concatenate([k1, k2 + self.gate_m**2])  # on its slot wins over off it
-        agent, det = _assign(rows, cols, cost)
-        drone, on_slot = agent % self.count, agent < self.count
-        # a drone matched both on and off its slot keeps the on-slot detection (the other is free)
-        order = np.lexsort((~on_slot, drone))
-        drone, det, on_slot = drone[order], det[order], on_slot[order]
-        first = np.r_[True, drone[1:] != drone[:-1]] if len(drone) else np.zeros(0, bool)
-        return drone[first], usable[det[first]], on_slot[first]
+        pair = left[c2] & ~np.isin(d2, drone1)
+        drone2, det2 = _assign(d2[pair], c2[pair], k2[pair])
+        on_slot = np.r_[np.ones(len(drone1), bool), np.zeros(len(drone2), bool)]
+        return np.r_[drone1, drone2], usable[np.r_[det1, det2]], on_slot
 
     def _slot_pairs(self, q, dt, P, V):
         """(drone, detection, cost [m²]) of every detection within the gate of a slot at its time."""
