@@ -258,8 +258,9 @@ class PlanTracker:
         slot_at_q = P[drone] + V[drone] * (qt - t)[:, None]
         on, off = drone[on_slot], drone[~on_slot]
         fresh = self.hits[on] == 1
-        self.offset[on] = np.where(fresh[:, None], q[on_slot] - slot_at_q[on_slot],
-                                   (1 - _OFFSET_GAIN) * self.offset[on] + _OFFSET_GAIN * (q[on_slot] - slot_at_q[on_slot]))
+        seen_off = q[on_slot] - slot_at_q[on_slot]
+        smoothed = (1 - _OFFSET_GAIN) * self.offset[on] + _OFFSET_GAIN * seen_off
+        self.offset[on] = np.where(fresh[:, None], seen_off, smoothed)
         self.off[on] = False
         # off its slot: the velocity between its last two detections (the plan's when it just left)
         gap = qt[~on_slot] - self.last_t[off]
