@@ -13,7 +13,8 @@ import pytest
 import liswarm.io.livox as livox
 import liswarm.io.livox_layout as layout
 from liswarm.errors import InputError
-from liswarm.io._common import Chunk, reframe
+from liswarm.io._common import Chunk
+from liswarm.io.reframe import reframe
 from liswarm.io.livox import _cartesian_points, _decode_cartesian, _gather, _slot_points, _slot_times
 from liswarm.io.livox_layout import _PKG_V1, _PKG_V2, _V1_TYPES, _V2_TYPES
 from liswarm.io.pcd import load_pcd

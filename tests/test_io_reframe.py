@@ -7,7 +7,8 @@ import pytest
 
 from liswarm.errors import InputError
 from liswarm.frame import Frame
-from liswarm.io._common import Chunk, make_frame, reframe, split_time_field
+from liswarm.io._common import Chunk, make_frame, split_time_field
+from liswarm.io.reframe import reframe
 
 
 def test_make_frame_equals_from_arrays(rng):

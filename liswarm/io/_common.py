@@ -1,7 +1,6 @@
 """Helpers shared by the readers: error text, optional imports, time fields, frames from points.
 
-`reframe` (stream chunks into frames) lives in `liswarm.io.reframe`; it is re-exported here, where
-the readers have always imported it from.
+`reframe` (stream chunks into frames) lives in `liswarm.io.reframe`, which builds on this module.
 """
 
 from __future__ import annotations
@@ -22,7 +21,6 @@ __all__ = [
     "cloud_to_frame",
     "make_frame",
     "optional_import",
-    "reframe",
     "split_time_field",
 ]
 
@@ -203,11 +201,3 @@ class Chunk:
     ordered: bool = False
     empty_time_s: np.ndarray | None = None
 
-
-def __getattr__(name: str):
-    # `reframe` is re-exported lazily: liswarm.io.reframe imports this module (make_frame, Chunk)
-    if name == "reframe":
-        from liswarm.io.reframe import reframe
-
-        return reframe
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -18,7 +18,8 @@ import numpy as np
 
 from liswarm.errors import InputError
 from liswarm.frame import Frame
-from liswarm.io._common import Chunk, Cloud, bad, cloud_to_frame, reframe, split_time_field
+from liswarm.io._common import Chunk, Cloud, bad, cloud_to_frame, split_time_field
+from liswarm.io.reframe import reframe
 
 __all__ = ["load_csv", "load_npy", "load_npz", "read_csv", "read_npy", "read_npz"]
 

@@ -18,7 +18,8 @@ import numpy as np
 
 from liswarm.errors import InputError
 from liswarm.frame import Frame
-from liswarm.io._common import Chunk, Cloud, bad, make_frame, optional_import, reframe, split_time_field
+from liswarm.io._common import Chunk, Cloud, bad, make_frame, optional_import, split_time_field
+from liswarm.io.reframe import reframe
 
 __all__ = ["load_las", "read_las", "write_las"]
 

@@ -9,7 +9,7 @@ decode every package of one layout at once, spherical ones through a sliding-win
 one array that a packed structured dtype reads. Each point's time is its package's timestamp
 plus its slot times the point spacing (package interval / slots per package, measured per
 device). Points are then regrouped into frames of ``frame_period_s``
-(`liswarm.io._common.reframe`), which counts the dropped rows in each frame's ``dropped_empty``.
+(`liswarm.io.reframe.reframe`), which counts the dropped rows in each frame's ``dropped_empty``.
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from liswarm.frame import Frame
-from liswarm.io._common import Chunk, _select_rows, bad, reframe
+from liswarm.io._common import Chunk, _select_rows, bad
+from liswarm.io.reframe import reframe
 from liswarm.io.livox_layout import (
     _PKG_V1,
     _PKG_V2,

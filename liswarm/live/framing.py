@@ -6,7 +6,7 @@ order inside the window are put back (counted as reordered), a packet seen befor
 timestamp and SDK2 counters) is dropped as a duplicate, one older than what was already released
 is dropped as late, and the gaps of each stream are counted as lost packets (SDK2: udp_cnt;
 SDK1: timestamp steps of more than one packet period). `Framer` then bins the released points
-with the file readers' own `liswarm.io._common.reframe` (same frame times, offsets and
+with the file readers' own `liswarm.io.reframe.reframe` (same frame times, offsets and
 (0, 0, 0) counting), a frame out as soon as a point of the next one arrives; an idle sensor
 (a stop mid-frame) or the end of the stream flushes the partial frame.
 """
@@ -21,7 +21,8 @@ import numpy as np
 
 from liswarm.errors import InputError
 from liswarm.frame import Frame
-from liswarm.io._common import _BIN_EPS, Chunk, reframe
+from liswarm.io._common import _BIN_EPS, Chunk
+from liswarm.io.reframe import reframe
 from liswarm.live.packets import DecodedBatch
 
 __all__ = ["Framer", "OrderStats", "PacketOrder"]
