@@ -2,7 +2,8 @@
 
 The swarm is a 3-D grid (1.8 m spacing) that turns, travels and breathes (0.15 m noise, 5 %
 missed detections). Per size: median time of `Tracker.step` (arrays only) and `Tracker.update`
-(also builds the `Track` objects), the CPU time of `step`, `FaultDetector.update` (no plan), the association part alone, and the baseline: scipy's
+(also builds the `Track` objects), the CPU time of `step`, `FaultDetector.update` (no plan), the
+association part alone, and the baseline: scipy's
 linear_sum_assignment on the dense track × detection distance matrix (gate applied after), at
 sizes where that matrix fits (``--dense-max``).
 
@@ -76,7 +77,8 @@ def bench_size(count: int, *, frames: int, dense_max: int, rng, warmup: int = 20
         "drones": count, "tracks": int(len(tracker._ids)), "detections": len(det),
         "step_ms": float(np.median(step_ms)), "step_p95_ms": float(np.percentile(step_ms, 95)),
         "step_cpu_ms": float(np.median(step_cpu_ms)),
-        "update_ms": float(np.median(update_ms)), "faults_ms": float(np.median(fault_ms)), "gate_ms": gate_ms, "assign_ms": assign_ms,
+        "update_ms": float(np.median(update_ms)), "faults_ms": float(np.median(fault_ms)),
+        "gate_ms": gate_ms, "assign_ms": assign_ms,
         "matched": int(len(mr)), "dense_ms": None, "dense_matched": None, "same_matching": None,
     }
     if count <= dense_max:
@@ -88,7 +90,8 @@ def bench_size(count: int, *, frames: int, dense_max: int, rng, warmup: int = 20
         keep = d[r, c] <= tracker.config.gate_m
         result["dense_ms"] = (time.perf_counter() - t0) * 1e3
         result["dense_matched"] = int(keep.sum())
-        result["same_matching"] = bool(set(zip(r[keep].tolist(), c[keep].tolist())) == set(zip(mr.tolist(), mc.tolist())))
+        dense_pairs = set(zip(r[keep].tolist(), c[keep].tolist()))
+        result["same_matching"] = bool(dense_pairs == set(zip(mr.tolist(), mc.tolist())))
     return result
 
 
@@ -103,12 +106,14 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     rows = [bench_size(n, frames=args.frames, dense_max=args.dense_max, rng=rng) for n in args.sizes]
-    head = f"{'drones':>7} {'tracks':>7} {'step ms':>8} {'p95':>7} {'cpu ms':>7} {'update ms':>9} {'faults':>6} {'gate':>6} {'assign':>7} {'dense LSA ms':>12} {'same':>5}"
+    head = (f"{'drones':>7} {'tracks':>7} {'step ms':>8} {'p95':>7} {'cpu ms':>7} {'update ms':>9} {'faults':>6} "
+            f"{'gate':>6} {'assign':>7} {'dense LSA ms':>12} {'same':>5}")
     print(head)
     for r in rows:
         dense = f"{r['dense_ms']:12.1f}" if r["dense_ms"] is not None else f"{'-':>12}"
         same = "-" if r["same_matching"] is None else ("yes" if r["same_matching"] else "no")
-        print(f"{r['drones']:7d} {r['tracks']:7d} {r['step_ms']:8.1f} {r['step_p95_ms']:7.1f} {r['step_cpu_ms']:7.1f} {r['update_ms']:9.1f} {r['faults_ms']:6.1f} "
+        print(f"{r['drones']:7d} {r['tracks']:7d} {r['step_ms']:8.1f} {r['step_p95_ms']:7.1f} {r['step_cpu_ms']:7.1f} "
+              f"{r['update_ms']:9.1f} {r['faults_ms']:6.1f} "
               f"{r['gate_ms']:6.1f} {r['assign_ms']:7.1f} {dense} {same:>5}")
     if args.json:
         with open(args.json, "w") as fh:

@@ -1,10 +1,11 @@
 """`run_pipeline`: a source through `SwarmPipeline` into the output folder of DESIGN.md.
 
 Writes detections.csv, tracks.csv, faults.csv, trajectories.csv, summary.json, config.toml and the
-report (report.png, report.html); with a plan also drones.csv (`liswarm.conformance`). With truth (simulated input) summary.json gains MOT metrics and
-fault matching. The folder is written whole at the end (`liswarm.output_folder`), or in place for a
-live source; Ctrl-C ends the run with the rows so far, the trajectories of what was seen and a
-summary marked ``"interrupted": true``, then raises `liswarm.errors.Interrupted`.
+report (report.png, report.html); with a plan also drones.csv (`liswarm.conformance`). With truth
+(simulated input) summary.json gains MOT metrics and fault matching. The folder is written whole
+at the end (`liswarm.output_folder`), or in place for a live source; Ctrl-C ends the run with the
+rows so far, the trajectories of what was seen and a summary marked ``"interrupted": true``, then
+raises `liswarm.errors.Interrupted`.
 """
 
 from __future__ import annotations

@@ -4,8 +4,8 @@ Temperature scaling (Guo et al., "On Calibration of Modern Neural Networks", 201
 logits by one scalar T > 0 fitted to minimise the negative log-likelihood on held-out samples;
 the argmax, hence every label, is unchanged, only the scores move so that a score of 0.9 is right
 about 90 % of the time. T is fitted on scenes of a seed the weights never trained on (the
-`calibrate_weights` records that seed; ``python -m liswarm.recognition.calibration``), stored in the weights' meta JSON as
-``temperature`` and applied by `Classifier`; a meta without it means T = 1 (the raw softmax).
+`calibrate_weights` records that seed; ``python -m liswarm.recognition.calibration``), stored in the
+weights' meta JSON as ``temperature`` and applied by `Classifier`; a meta without it means T = 1 (the raw softmax).
 
 The expected calibration error (ECE) bins the samples by their score into ``bins`` equal-width
 bins over [0, 1] and sums, weighted by the bin's share of samples, |accuracy - mean score|.
@@ -18,7 +18,9 @@ import sys
 
 import numpy as np
 
-__all__ = ["CALIBRATION_SEED", "calibrate_weights", "main", "expected_calibration_error", "fit_temperature", "softmax_scores"]
+__all__ = [
+    "CALIBRATION_SEED", "calibrate_weights", "main", "expected_calibration_error", "fit_temperature", "softmax_scores",
+]
 
 TEMPERATURE_BOUNDS = (0.05, 20.0)
 CALIBRATION_SEED = 16016  # the shipped weights' held-out calibration scenes (never trained or evaluated on)

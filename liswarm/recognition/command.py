@@ -58,10 +58,12 @@ def train(
     init: Path = typer.Option(None, "--init", help="Start from these weights (fine-tuning)."),
     threads: int = typer.Option(1, help="torch CPU threads (0 = torch's default; 1 is fastest on a busy machine)."),
     device: str = typer.Option("cpu", help="Device of the simulation and the training: cpu or cuda:0."),
-    widths: str = typer.Option(",".join(map(str, DEFAULT_WIDTHS)), help="Conv1D widths, e.g. 64,128,256 (paper-sized)."),
+    widths: str = typer.Option(",".join(map(str, DEFAULT_WIDTHS)),
+                               help="Conv1D widths, e.g. 64,128,256 (paper-sized)."),
     hidden: int = typer.Option(DEFAULT_HIDDEN, help="Width of the MLP head."),
     show_every: int = typer.Option(DEFAULT_SHOW_EVERY, help="Every this many scenes a small drone show (0 = none)."),
-    motion_compensation: bool = typer.Option(True, help="Accumulate the samples motion-compensated (the pipeline's default)."),
+    motion_compensation: bool = typer.Option(
+        True, help="Accumulate the samples motion-compensated (the pipeline's default)."),
 ):
     """Train the drone/bird PointNet on simulated scenes and write its weights."""
     from functools import partial
@@ -128,7 +130,8 @@ def eval_classifier(
     motion: bool = typer.Option(True, help="Also measure motion-compensated against plain accumulation."),
     plain_weights: Path = typer.Option(
         None, "--plain-weights",
-        help="Weights trained on plain accumulation (liswarm train --no-motion-compensation) to score the plain samples; "
+        help="Weights trained on plain accumulation (liswarm train --no-motion-compensation) "
+             "to score the plain samples; "
              "default: the weights under test.",
     ),
     wide_scenes: int = typer.Option(40, help="Fresh scenes of the wider world (every sensor and airframe; 0 = skip)."),
@@ -184,7 +187,8 @@ def eval_classifier(
         m = results["motion_compensation"]
         smear = m["along_heading_m"]["10-20"]
         typer.echo("motion compensation: accuracy {:.4f} with vs {:.4f} plain; 10-frame samples at 10-20 m/s span "
-                   "{} m along the heading with vs {} m plain (median)".format(m["with"], m["without"], smear["with"], smear["without"]))
+                   "{} m along the heading with vs {} m plain (median)".format(
+                       m["with"], m["without"], smear["with"], smear["without"]))
     json = Path(json)
     json.parent.mkdir(parents=True, exist_ok=True)
     json.write_text(_json.dumps(results, indent=1))
@@ -225,7 +229,8 @@ def _downsampling_cost(clf, seed, scenes, targets, segment, plain: dict) -> dict
 
     test = _dataset(seed, scenes, targets, "simulating downsampled test scenes", segment=segment, downsample=downsample)
     rep = _nn_report(clf, test)
-    return {"with": rep["overall"], "without": plain["overall"], "cost_points": 100 * (plain["overall"] - rep["overall"]), "report": rep}
+    return {"with": rep["overall"], "without": plain["overall"],
+            "cost_points": 100 * (plain["overall"] - rep["overall"]), "report": rep}
 
 
 def _motion_compensation_effect(clf, plain_clf, test, seed, scenes, targets, segment, compensated: dict, *,

@@ -96,7 +96,8 @@ def _closest(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> float:
     return float(np.linalg.norm(a + t * ab - p))
 
 
-def draw_targets(rng: np.random.Generator, sensor, count: int, *, seconds: float, ranges=(5.0, 300.0), speeds=(0.0, 20.0)):
+def draw_targets(rng: np.random.Generator, sensor, count: int, *, seconds: float,
+                 ranges=(5.0, 300.0), speeds=(0.0, 20.0)):
     """``count`` random `TargetSpec`s that stay in the field of view for ``seconds``.
 
     Directions are spread over the field of view so targets rarely occlude each other; a
@@ -112,7 +113,10 @@ def draw_targets(rng: np.random.Generator, sensor, count: int, *, seconds: float
     for i in range(count):
         kind = "drone" if rng.random() < 0.5 else "bird"
         span = rng.uniform(*(DRONE_SPAN_M if kind == "drone" else BIRD_SPAN_M))
-        r = float(np.exp(rng.uniform(np.log(ranges[0]), np.log(ranges[1])))) if rng.random() < 0.5 else rng.uniform(*ranges)
+        if rng.random() < 0.5:
+            r = float(np.exp(rng.uniform(np.log(ranges[0]), np.log(ranges[1]))))
+        else:
+            r = rng.uniform(*ranges)
         # directions on a ring around the boresight, one sector per target
         ang = rng.uniform(0.15, 0.7) * half
         phi = 2 * np.pi * (i + rng.uniform(0.2, 0.8)) / count
@@ -161,7 +165,8 @@ class VoxelDownsample:
                                    arr(frame.offset_s, wp.float32), frame.point_count)
         pts = res.points.numpy().reshape(-1, 3)
         near = cKDTree(frame.points).query(pts)[1] if len(pts) else np.zeros(0, np.int64)
-        return Frame(pts.astype(np.float32), res.reflectivity.numpy().astype(np.float32), res.offset_s.numpy().astype(np.float32),
+        return Frame(pts.astype(np.float32), res.reflectivity.numpy().astype(np.float32),
+                     res.offset_s.numpy().astype(np.float32),
                      time_s=frame.time_s, index=frame.index, truth=frame.truth[near].astype(np.int32))
 
 
@@ -223,8 +228,9 @@ def _show_scene(rng, sensor, seconds, device):
 
     near = float(rng.uniform(*SHOW_NEAR_M))
     length = float(rng.uniform(*SHOW_LENGTH_S))
-    sim = simulate(ScenarioConfig(drones=SHOW_DRONES, birds=SHOW_BIRDS, seconds=length, seed=int(rng.integers(2**31)),
-                                  distance_m=(near, near + 40.0), faults={}, clutter=False, sensor=sensor), device=device)
+    sim = simulate(ScenarioConfig(drones=SHOW_DRONES, birds=SHOW_BIRDS, seconds=length,
+                                  seed=int(rng.integers(2**31)), distance_m=(near, near + 40.0), faults={},
+                                  clutter=False, sensor=sensor), device=device)
     window = max(1, int(round(seconds / sim.frame_period_s)))
     start = int(rng.integers(0, max(sim.frame_count - window, 0) + 1))
     t0, t1 = start * sim.frame_period_s, (start + window) * sim.frame_period_s

@@ -115,7 +115,8 @@ def alpha_shape(points, radius_m: float) -> AlphaShape:
     volume = float(tet_volume[keep].sum())
     faces = _boundary_faces(kept)
     tri_pts = centred[faces]
-    area = float(0.5 * np.linalg.norm(np.cross(tri_pts[:, 1] - tri_pts[:, 0], tri_pts[:, 2] - tri_pts[:, 0]), axis=1).sum())
+    cross = np.cross(tri_pts[:, 1] - tri_pts[:, 0], tri_pts[:, 2] - tri_pts[:, 0])
+    area = float(0.5 * np.linalg.norm(cross, axis=1).sum())
     return AlphaShape(volume, area, hull_volume, kept, faces, vertices, False)
 
 

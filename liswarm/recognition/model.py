@@ -18,7 +18,8 @@ import torch
 from torch import nn
 
 __all__ = [
-    "DESCRIPTOR_NAMES", "LEGACY_DESCRIPTOR_NAMES", "FoldedPointNet", "PointNetClassifier", "global_descriptors", "prepare_points",
+    "DESCRIPTOR_NAMES", "LEGACY_DESCRIPTOR_NAMES", "FoldedPointNet", "PointNetClassifier", "global_descriptors",
+    "prepare_points",
 ]
 
 POSITION_SCALE_M = 0.5
@@ -75,7 +76,8 @@ def _masked_extent(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return torch.where(mask.any(dim=1).reshape(-1, *([1] * (hi.dim() - 1))), hi - lo, torch.zeros_like(hi))
 
 
-def global_descriptors(points, mask, has_refl, point_total, range_m, frames, velocity, centroid, *, names=DESCRIPTOR_NAMES):
+def global_descriptors(points, mask, has_refl, point_total, range_m, frames, velocity, centroid, *,
+                       names=DESCRIPTOR_NAMES):
     """The descriptors ``names`` per cluster [C, D] (batched, any device).
 
     Args:
@@ -120,7 +122,8 @@ def global_descriptors(points, mask, has_refl, point_total, range_m, frames, vel
         "refl_max": lambda: r_max,
         "has_reflectivity": lambda: (hk > 0).float(),
         "speed_10mps": lambda: speed / 10.0,
-        "log_points_per_frame_r2": lambda: torch.log1p(total / frames.clamp(min=1.0) * (rng / 100.0) ** 2) / math.log(1000.0),
+        "log_points_per_frame_r2": (
+            lambda: torch.log1p(total / frames.clamp(min=1.0) * (rng / 100.0) ** 2) / math.log(1000.0)),
         "extent_depth": lambda: view_ext[:, 0],
         "extent_lateral": lambda: view_ext[:, 1],
         "extent_vertical": lambda: view_ext[:, 2],

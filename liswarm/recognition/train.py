@@ -85,7 +85,8 @@ class _Prepared:
         for a in range(0, len(rows), chunk):
             idx = rows[a : a + chunk]
             x, mask, d = batch_inputs(samples, idx, alpha=alpha, device=device, names=names)
-            _, _, d0 = batch_inputs(samples, idx, refl_drop=np.ones(len(idx), bool), alpha=alpha, device=device, names=names)
+            _, _, d0 = batch_inputs(samples, idx, refl_drop=np.ones(len(idx), bool), alpha=alpha, device=device,
+                                    names=names)
             xs.append(x)
             masks.append(mask)
             with_refl.append(d)
@@ -307,8 +308,8 @@ def train_to_folder(
         data, epochs=epochs, lr=lr, seed=seed, widths=tuple(widths), hidden=hidden, alpha_features=alpha_features,
         init_state=init_state, device=device, progress=lambda e, n, loss: log(f"epoch {e}/{n}: loss {loss:.4f}"),
     )
-    meta = dict(result.meta, train_seed=seed, train_scenes=scenes, train_targets_per_scene=targets, train_show_every=show_every,
-                train_wide_every=wide_every, train_lr=lr,
+    meta = dict(result.meta, train_seed=seed, train_scenes=scenes, train_targets_per_scene=targets,
+                train_show_every=show_every, train_wide_every=wide_every, train_lr=lr,
                 train_motion_compensation=bool(motion_compensation), train_seeds=sorted(set(seeds + [int(seed)])),
                 train_scenes_total=int(init_meta.get("train_scenes_total", init_meta.get("train_scenes", 0))) + scenes,
                 train_seconds=round(result.seconds, 1), simulate_seconds=round(sim_s, 1), train_device=str(device))
@@ -319,7 +320,8 @@ def train_to_folder(
 
 def main(argv=None) -> int:
     """``python -m liswarm.recognition.train``: `train_to_folder` from the command line."""
-    p = argparse.ArgumentParser(prog="python -m liswarm.recognition.train", description=train_to_folder.__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m liswarm.recognition.train",
+                                description=train_to_folder.__doc__.splitlines()[0])
     p.add_argument("--out", required=True, type=Path, help="folder for pointnet.safetensors + pointnet.json")
     p.add_argument("--scenes", type=int, default=DEFAULT_SCENES, help="simulated scenes (1.5 s each)")
     p.add_argument("--targets", type=int, default=DEFAULT_TARGETS, help="targets per scene")
@@ -328,12 +330,16 @@ def main(argv=None) -> int:
     p.add_argument("--device", default="cpu", help="cpu or cuda:0 (simulation and training)")
     p.add_argument("--widths", default=",".join(map(str, DEFAULT_WIDTHS)), help="Conv1D widths, e.g. 64,128,256")
     p.add_argument("--hidden", type=int, default=DEFAULT_HIDDEN, help="width of the MLP head")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (0 = torch's default; 1 is fastest on a busy CPU)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (0 = torch's default; 1 is fastest on a busy CPU)")
     p.add_argument("--init", type=Path, default=None, help="start from these weights")
-    p.add_argument("--show-every", type=int, default=DEFAULT_SHOW_EVERY, help="every this many scenes a drone show (0 = none)")
+    p.add_argument("--show-every", type=int, default=DEFAULT_SHOW_EVERY,
+                   help="every this many scenes a drone show (0 = none)")
     p.add_argument("--lr", type=float, default=2e-3, help="peak learning rate (one-cycle)")
-    p.add_argument("--wide-every", type=int, default=0, help="every this many scenes one of the wider world (0 = none)")
-    p.add_argument("--no-motion-compensation", action="store_true", help="train on plain (not motion-compensated) accumulation")
+    p.add_argument("--wide-every", type=int, default=0,
+                   help="every this many scenes one of the wider world (0 = none)")
+    p.add_argument("--no-motion-compensation", action="store_true",
+                   help="train on plain (not motion-compensated) accumulation")
     args = p.parse_args(argv)
     from liswarm.errors import InputError
 
@@ -348,8 +354,8 @@ def main(argv=None) -> int:
         return 2
     try:
         train_to_folder(args.out, scenes=args.scenes, targets=args.targets, epochs=args.epochs, seed=args.seed,
-                        device=args.device, widths=widths, hidden=args.hidden, init=args.init, show_every=args.show_every,
-                        wide_every=args.wide_every, lr=args.lr,
+                        device=args.device, widths=widths, hidden=args.hidden, init=args.init,
+                        show_every=args.show_every, wide_every=args.wide_every, lr=args.lr,
                         motion_compensation=not args.no_motion_compensation, log=lambda s: print(s, flush=True))
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -55,7 +55,8 @@ def _fault_timeline(ax, faults, truth_faults):
         ax.scatter([float(_get(f, "time_s")) for f in truth_faults], [rows[str(_get(f, "kind"))] for f in truth_faults],
                    marker="|", s=300, c="tab:gray", label="injected")
     if faults:
-        ax.scatter([f.time_s for f in faults], [rows[f.kind] for f in faults], marker="x", c="tab:red", label="reported")
+        ax.scatter([f.time_s for f in faults], [rows[f.kind] for f in faults], marker="x", c="tab:red",
+                   label="reported")
     ax.set_yticks(range(len(kinds)), kinds)
     ax.set_xlabel("time [s]")
     ax.set_title("fault events")
@@ -105,7 +106,8 @@ def write_report(out_dir, *, summary: dict, hyps: np.ndarray, labels: np.ndarray
     fig.savefig(png)
     plt.close(fig)
 
-    shown = {k: summary[k] for k in ("frames", "points", "drones", "birds", "tracks", "faults", "device") if k in summary}
+    keys = ("frames", "points", "drones", "birds", "tracks", "faults", "device")
+    shown = {k: summary[k] for k in keys if k in summary}
     for key in ("metrics", "fault_match"):
         if key in summary:
             shown[key] = summary[key]

@@ -49,14 +49,16 @@ class RerunRecorder:
         rec.log("points", rr.Points3D(frame.points, radii=0.03, colors=[160, 160, 160]))
         d = result.detections
         if len(d.points):
-            rec.log("clusters", rr.Points3D(d.position, radii=0.15, colors=[255, 140, 0], labels=[str(v) for v in d.label]))
+            rec.log("clusters", rr.Points3D(d.position, radii=0.15, colors=[255, 140, 0],
+                                            labels=[str(v) for v in d.label]))
         confirmed = [t for t in result.tracks if t.state in ("confirmed", "lost")]
         if confirmed:
             ids = np.array([t.track_id for t in confirmed])
             rec.log("tracks", rr.Points3D(np.array([t.position for t in confirmed]), radii=0.2, class_ids=ids % 256,
                                           labels=[f"{t.track_id} {t.label}" for t in confirmed]))
         for ev in result.faults:
-            rec.log("faults", rr.TextLog(f"{ev.kind} track {ev.track_id} at ({ev.x:.1f}, {ev.y:.1f}, {ev.z:.1f}): {ev.detail}"))
+            rec.log("faults", rr.TextLog(
+                f"{ev.kind} track {ev.track_id} at ({ev.x:.1f}, {ev.y:.1f}, {ev.z:.1f}): {ev.detail}"))
 
     def close(self) -> None:
         self._rec.flush()
