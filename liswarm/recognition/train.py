@@ -146,14 +146,7 @@ def train_pointnet(
     torch.manual_seed(seed)
     gen = torch.Generator(device=device).manual_seed(seed)
     start = time.perf_counter()
-    alpha, meta_alpha = None, {}
-    if alpha_features:
-        from liswarm.recognition.features import FEATURE_NAMES, sample_features
-
-        raw = sample_features(data.samples, radius_m=alpha_radius_m)
-        mean, std = raw.mean(axis=0), raw.std(axis=0) + 1e-6
-        alpha = (raw - mean) / std
-        meta_alpha = {"alpha_mean": mean.tolist(), "alpha_std": std.tolist(), "alpha_names": list(FEATURE_NAMES)}
+    alpha, meta_alpha = _alpha_inputs(data.samples, alpha_radius_m) if alpha_features else (None, {})
     keep = data.samples.point_total >= unknown_below_points  # below it the label is "unknown" anyway
     rows = np.flatnonzero(keep)
     prepared = _Prepared(data.samples, rows, alpha, device, names)
@@ -163,17 +156,59 @@ def train_pointnet(
                                class_count=len(CLASSES), mean_pool=mean_pool).to(device)
     if init_state is not None:
         model.load_state_dict(init_state)
+    losses = _run_epochs(model, prepared, labels, epochs=epochs, batch_size=batch_size, lr=lr, max_steps=max_steps,
+                         refl_drop_fraction=refl_drop_fraction, gen=gen, device=device, progress=progress)
+    _recalibrate_batchnorm(model, prepared, batch_size, refl_drop_fraction, gen)
+    model.eval().cpu()
+    meta = {
+        "classes": list(CLASSES),
+        "widths": list(widths),
+        "hidden": hidden,
+        "mean_pool": bool(mean_pool),
+        "descriptor_count": descriptor_count,
+        "descriptor_names": list(names),
+        "alpha_features": bool(alpha_features),
+        "alpha_radius_m": alpha_radius_m,
+        "unknown_below_points": unknown_below_points,
+        "sample_points": int(data.samples.numpy_points().shape[1]),
+        "train_samples": int(len(rows)),
+        "epochs": len(losses),
+        "final_loss": losses[-1] if losses else None,
+        **meta_alpha,
+    }
+    return TrainResult(model, meta, losses, time.perf_counter() - start)
+
+
+def _alpha_inputs(samples, radius_m: float):
+    """Alpha-shape features of ``samples`` normalised to zero mean, unit spread [S, F], and the meta
+    entries (mean, std, names) `Classifier` needs to normalise them the same way."""
+    from liswarm.recognition.features import FEATURE_NAMES, sample_features
+
+    raw = sample_features(samples, radius_m=radius_m)
+    mean, std = raw.mean(axis=0), raw.std(axis=0) + 1e-6
+    return (raw - mean) / std, {"alpha_mean": mean.tolist(), "alpha_std": std.tolist(),
+                                "alpha_names": list(FEATURE_NAMES)}
+
+
+def _run_epochs(model, prepared, labels, *, epochs, batch_size, lr, max_steps, refl_drop_fraction, gen, device,
+                progress) -> list[float]:
+    """The optimiser loop of `train_pointnet` (AdamW, one-cycle learning rate, class-balanced loss)
+    over ``prepared``'s rows with targets ``labels``; returns the mean loss of each epoch run."""
+    import torch
+
+    from liswarm.recognition.classifier import CLASSES
+
     # balanced classes: show scenes add many more drones than birds
     counts = torch.bincount(labels, minlength=len(CLASSES)).clamp(min=1).float()
     class_weight = counts.sum() / (len(CLASSES) * counts)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
-    steps_per_epoch = max(1, math.ceil(len(rows) / batch_size))
+    steps_per_epoch = max(1, math.ceil(len(labels) / batch_size))
     total_steps = epochs * steps_per_epoch if max_steps is None else max_steps
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(total_steps, 1), pct_start=0.15)
     losses, step = [], 0
     model.train()
     for epoch in range(epochs):
-        perm = torch.randperm(len(rows), generator=gen, device=device)
+        perm = torch.randperm(len(labels), generator=gen, device=device)
         epoch_loss = torch.zeros((), device=device)
         seen = 0
         for a in range(0, len(perm), batch_size):
@@ -199,25 +234,7 @@ def train_pointnet(
             progress(epoch + 1, epochs, losses[-1])
         if max_steps is not None and step >= max_steps:
             break
-    _recalibrate_batchnorm(model, prepared, batch_size, refl_drop_fraction, gen)
-    model.eval().cpu()
-    meta = {
-        "classes": list(CLASSES),
-        "widths": list(widths),
-        "hidden": hidden,
-        "mean_pool": bool(mean_pool),
-        "descriptor_count": descriptor_count,
-        "descriptor_names": list(names),
-        "alpha_features": bool(alpha_features),
-        "alpha_radius_m": alpha_radius_m,
-        "unknown_below_points": unknown_below_points,
-        "sample_points": int(data.samples.numpy_points().shape[1]),
-        "train_samples": int(len(rows)),
-        "epochs": len(losses),
-        "final_loss": losses[-1] if losses else None,
-        **meta_alpha,
-    }
-    return TrainResult(model, meta, losses, time.perf_counter() - start)
+    return losses
 
 
 def _recalibrate_batchnorm(model, prepared, batch_size, refl_drop_fraction, gen, *, max_batches=64):
