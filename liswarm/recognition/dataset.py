@@ -302,50 +302,69 @@ def build_dataset(
         progress: optional wrapper of the scene loop, e.g. `liswarm.progress.progress`.
     """
     from liswarm.sim import SensorConfig
-    from liswarm.stages.accumulate import Accumulator
-    from liswarm.stages.detect import DetectionResult
 
     rng = np.random.default_rng(seed)
     sensor = SensorConfig()
-    parts, labels, speeds_out, spans, scene_ids, wanted, refls, families, sensors = [], [], [], [], [], [], [], [], []
+    parts, cols = [], {name: [] for name in _SAMPLE_COLUMNS}
     for s in (range(scenes) if progress is None else progress(range(scenes), total=scenes)):
         kind = "show" if show_every > 0 and s % show_every == show_every - 1 else (
             "wide" if wide_every > 0 and s % wide_every == wide_every - 1 else "targets")
         kinds, spd, span, refl, frames, sensor_name, family = _scene(
             kind, rng, sensor, targets_per_scene, seconds, ranges, speeds, wide_sensors, device)
-        accs = {
-            k: Accumulator(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation,
-                           sample_points=sample_points, device=device)
-            for k in frame_counts
-        }
-        for f, frame in enumerate(frames):
-            if downsample is not None:
-                frame = downsample(frame)
-            lab, owner = _frame_clusters(frame, segment, eps)
-            detection = DetectionResult.from_arrays(frame.points, lab, reflectivity=frame.reflectivity,
-                                                    offset_s=frame.offset_s, device=device)
-            for k, acc in accs.items():
-                out = acc.update(detection, frame.time_s)
-                if f + 1 < k or len(out) == 0:
-                    continue
-                keep = (owner >= 0) & (owner < len(kinds))
-                keep[keep] = kinds[owner[keep]] >= 0  # drones and birds only (no debris)
-                if not keep.any():
-                    continue
-                idx = np.flatnonzero(keep)
-                parts.append(out.subset(idx))
-                obj = owner[idx]
-                labels.append(kinds[obj])
-                speeds_out.append(spd[obj])
-                spans.append(span[obj])
-                refls.append(refl[obj])
-                families.append(np.asarray(family)[obj])
-                sensors.append(np.full(len(idx), sensor_name))
-                scene_ids.append(np.full(len(idx), s, np.int32))
-                wanted.append(np.full(len(idx), k, np.int32))
+        _scene_samples(frames, (kinds, spd, span, refl, family), s, sensor_name, parts, cols,
+                       frame_counts=frame_counts, motion_compensation=motion_compensation,
+                       sample_points=sample_points, segment=segment, eps=eps, downsample=downsample, device=device)
     if not parts:
         raise RuntimeError("build_dataset: the simulated scenes gave no samples")
     samples = ClusterSamples.concatenate(parts)
-    return Dataset(samples, np.concatenate(labels).astype(np.int64), np.concatenate(speeds_out),
-                   np.concatenate(spans), np.concatenate(scene_ids), np.concatenate(wanted), np.concatenate(refls),
-                   np.concatenate(families).astype("<U10"), np.concatenate(sensors).astype("<U9"))
+    c = {name: np.concatenate(rows) for name, rows in cols.items()}
+    return Dataset(samples, c["label"].astype(np.int64), c["speed"], c["span"], c["scene"], c["frames_wanted"],
+                   c["reflectivity"], c["family"].astype("<U10"), c["sensor"].astype("<U9"))
+
+
+# per-sample truth columns `_scene_samples` collects (the `Dataset` fields after ``samples``)
+_SAMPLE_COLUMNS = ("label", "speed", "span", "scene", "frames_wanted", "reflectivity", "family", "sensor")
+
+
+def _scene_samples(frames, truth, scene: int, sensor_name: str, parts: list, cols: dict, *, frame_counts,
+                   motion_compensation, sample_points, segment, eps, downsample, device) -> None:
+    """Accumulates one scene's frames at every frame count in ``frame_counts`` and appends the samples
+    of its drones and birds to ``parts`` and their truth to the lists ``cols`` (`_SAMPLE_COLUMNS`).
+
+    Args:
+        truth: per object of the scene (kinds, speed [m/s], span [m], reflectivity, family), each [O].
+    """
+    from liswarm.stages.accumulate import Accumulator
+    from liswarm.stages.detect import DetectionResult
+
+    kinds, spd, span, refl, family = truth
+    accs = {
+        k: Accumulator(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation,
+                       sample_points=sample_points, device=device)
+        for k in frame_counts
+    }
+    for f, frame in enumerate(frames):
+        if downsample is not None:
+            frame = downsample(frame)
+        lab, owner = _frame_clusters(frame, segment, eps)
+        detection = DetectionResult.from_arrays(frame.points, lab, reflectivity=frame.reflectivity,
+                                                offset_s=frame.offset_s, device=device)
+        for k, acc in accs.items():
+            out = acc.update(detection, frame.time_s)
+            if f + 1 < k or len(out) == 0:
+                continue
+            keep = (owner >= 0) & (owner < len(kinds))
+            keep[keep] = kinds[owner[keep]] >= 0  # drones and birds only (no debris)
+            if not keep.any():
+                continue
+            idx = np.flatnonzero(keep)
+            parts.append(out.subset(idx))
+            obj = owner[idx]
+            cols["label"].append(kinds[obj])
+            cols["speed"].append(spd[obj])
+            cols["span"].append(span[obj])
+            cols["reflectivity"].append(refl[obj])
+            cols["family"].append(np.asarray(family)[obj])
+            cols["sensor"].append(np.full(len(idx), sensor_name))
+            cols["scene"].append(np.full(len(idx), scene, np.int32))
+            cols["frames_wanted"].append(np.full(len(idx), k, np.int32))
