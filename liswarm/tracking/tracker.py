@@ -23,11 +23,11 @@ from liswarm.tracking.assign import assign_components
 from liswarm.tracking.detections import LABELS, Detections
 from liswarm.tracking.models import get_cost, get_motion_model
 from liswarm.tracking.clutter import ClutterJudge
-from liswarm.tracking.track_frame import CLUTTER, STATE_NAMES, TENTATIVE, TrackFrame
+from liswarm.tracking.track_frame import CLUTTER, TrackFrame
+from liswarm.tracking.track_table import TABLE_COLUMNS, history_table
 
 __all__ = ["TABLE_COLUMNS", "Track", "TrackList", "Tracker", "query_workers"]
 
-TABLE_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points")
 _NEIGHBOURS = 3  # detections looked up per track before an exact fallback query
 _SWARM_NEIGHBOURS = 16  # nearest confirmed tracks whose velocities form the swarm prior
 _PARALLEL_QUERIES = 4096  # k-d tree queries of at least this many points use every core
@@ -219,47 +219,9 @@ class Tracker:
 
     def table(self, *, states: tuple[str, ...] = ("confirmed", "lost"), backfill: bool = True,
               fill_gaps: bool = False) -> dict[str, np.ndarray]:
-        """All recorded frames as CSV columns (`TABLE_COLUMNS`): rows of tracks in ``states``.
-
-        With ``backfill`` a track that got confirmed also keeps the rows of its tentative frames
-        (an offline table knows what the live output could not yet: that the track was real).
-        With ``fill_gaps`` the frames between two detections of a track get positions on the
-        straight line between them instead of the coasting prediction, and coasted rows after a
-        track's last detection are dropped (`liswarm.tracking.trajectory.interpolate_gaps`): with
-        sparse returns (a drone seen every few frames) the offline table is then far closer to
-        the truth than the live filter state.
-        """
-        for state in states:
-            if state not in STATE_NAMES:
-                raise InputError(f"tracker.table: unknown state {state!r} (valid: {', '.join(STATE_NAMES)})")
-        codes = [STATE_NAMES.index(state) for state in states]
-        real = np.zeros(0, np.int64)
-        if backfill:
-            real = np.unique(np.concatenate([f.track_id[f.state != TENTATIVE] for f in self._history]
-                                            or [np.zeros(0, np.int64)]))
-        out = {name: [] for name in TABLE_COLUMNS}
-        for tracks in self._history:
-            keep = np.isin(tracks.state, codes)
-            if backfill:
-                keep |= (tracks.state == TENTATIVE) & np.isin(tracks.track_id, real)
-            count = int(keep.sum())
-            out["time_s"].append(np.full(count, tracks.time_s))
-            out["frame"].append(np.full(count, tracks.frame, np.int64))
-            out["label"].append(tracks.label_names[keep])
-            for name in ("track_id", "score", "points"):
-                out[name].append(getattr(tracks, name)[keep])
-            for axis, name in enumerate("xyz"):
-                out[name].append(tracks.position[keep, axis])
-                out["v" + name].append(tracks.velocity[keep, axis])
-        empty = {"label": np.zeros(0, "<U7"), "frame": np.zeros(0, np.int64), "track_id": np.zeros(0, np.int64),
-                 "points": np.zeros(0, np.int64)}
-        table = {name: np.concatenate(parts) if parts else empty.get(name, np.zeros(0)) for name, parts in out.items()}
-        if fill_gaps:
-            from liswarm.tracking.trajectory import interpolate_gaps
-
-            filled = interpolate_gaps(table)
-            table = {name: filled[name] for name in TABLE_COLUMNS}
-        return table
+        """All recorded frames as CSV columns (`TABLE_COLUMNS`): rows of tracks in ``states``
+        (`liswarm.tracking.track_table.history_table`, which says what ``backfill`` and ``fill_gaps`` do)."""
+        return history_table(self._history, states=states, backfill=backfill, fill_gaps=fill_gaps)
 
     # ----------------------------------------------------------------- private
     def _gate(self, detections: Detections, subset: np.ndarray | None = None):

@@ -1,7 +1,7 @@
 """Exported trajectories (paper §3.3): gaps filled by linear interpolation, then Gaussian smoothing.
 
 The live output is the filter state; these functions post-process a whole run's track table
-(the columns of tracks.csv, `liswarm.tracking.tracker.TABLE_COLUMNS`) track by track.
+(the columns of tracks.csv, `liswarm.tracking.track_table.TABLE_COLUMNS`) track by track.
 """
 
 from __future__ import annotations
