@@ -96,7 +96,8 @@ def _closest(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> float:
     return float(np.linalg.norm(a + t * ab - p))
 
 
-def draw_targets(rng: np.random.Generator, sensor, count: int, *, seconds: float, ranges=(5.0, 300.0), speeds=(0.0, 20.0)):
+def draw_targets(rng: np.random.Generator, sensor, count: int, *, seconds: float,
+                 ranges=(5.0, 300.0), speeds=(0.0, 20.0)):
     """``count`` random `TargetSpec`s that stay in the field of view for ``seconds``.
 
     Directions are spread over the field of view so targets rarely occlude each other; a
@@ -112,7 +113,10 @@ def draw_targets(rng: np.random.Generator, sensor, count: int, *, seconds: float
     for i in range(count):
         kind = "drone" if rng.random() < 0.5 else "bird"
         span = rng.uniform(*(DRONE_SPAN_M if kind == "drone" else BIRD_SPAN_M))
-        r = float(np.exp(rng.uniform(np.log(ranges[0]), np.log(ranges[1])))) if rng.random() < 0.5 else rng.uniform(*ranges)
+        if rng.random() < 0.5:
+            r = float(np.exp(rng.uniform(np.log(ranges[0]), np.log(ranges[1]))))
+        else:
+            r = rng.uniform(*ranges)
         # directions on a ring around the boresight, one sector per target
         ang = rng.uniform(0.15, 0.7) * half
         phi = 2 * np.pi * (i + rng.uniform(0.2, 0.8)) / count
@@ -161,7 +165,8 @@ class VoxelDownsample:
                                    arr(frame.offset_s, wp.float32), frame.point_count)
         pts = res.points.numpy().reshape(-1, 3)
         near = cKDTree(frame.points).query(pts)[1] if len(pts) else np.zeros(0, np.int64)
-        return Frame(pts.astype(np.float32), res.reflectivity.numpy().astype(np.float32), res.offset_s.numpy().astype(np.float32),
+        return Frame(pts.astype(np.float32), res.reflectivity.numpy().astype(np.float32),
+                     res.offset_s.numpy().astype(np.float32),
                      time_s=frame.time_s, index=frame.index, truth=frame.truth[near].astype(np.int32))
 
 
@@ -223,8 +228,9 @@ def _show_scene(rng, sensor, seconds, device):
 
     near = float(rng.uniform(*SHOW_NEAR_M))
     length = float(rng.uniform(*SHOW_LENGTH_S))
-    sim = simulate(ScenarioConfig(drones=SHOW_DRONES, birds=SHOW_BIRDS, seconds=length, seed=int(rng.integers(2**31)),
-                                  distance_m=(near, near + 40.0), faults={}, clutter=False, sensor=sensor), device=device)
+    sim = simulate(ScenarioConfig(drones=SHOW_DRONES, birds=SHOW_BIRDS, seconds=length,
+                                  seed=int(rng.integers(2**31)), distance_m=(near, near + 40.0), faults={},
+                                  clutter=False, sensor=sensor), device=device)
     window = max(1, int(round(seconds / sim.frame_period_s)))
     start = int(rng.integers(0, max(sim.frame_count - window, 0) + 1))
     t0, t1 = start * sim.frame_period_s, (start + window) * sim.frame_period_s
@@ -296,50 +302,69 @@ def build_dataset(
         progress: optional wrapper of the scene loop, e.g. `liswarm.progress.progress`.
     """
     from liswarm.sim import SensorConfig
-    from liswarm.stages.accumulate import Accumulator
-    from liswarm.stages.detect import DetectionResult
 
     rng = np.random.default_rng(seed)
     sensor = SensorConfig()
-    parts, labels, speeds_out, spans, scene_ids, wanted, refls, families, sensors = [], [], [], [], [], [], [], [], []
+    parts, cols = [], {name: [] for name in _SAMPLE_COLUMNS}
     for s in (range(scenes) if progress is None else progress(range(scenes), total=scenes)):
         kind = "show" if show_every > 0 and s % show_every == show_every - 1 else (
             "wide" if wide_every > 0 and s % wide_every == wide_every - 1 else "targets")
         kinds, spd, span, refl, frames, sensor_name, family = _scene(
             kind, rng, sensor, targets_per_scene, seconds, ranges, speeds, wide_sensors, device)
-        accs = {
-            k: Accumulator(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation,
-                           sample_points=sample_points, device=device)
-            for k in frame_counts
-        }
-        for f, frame in enumerate(frames):
-            if downsample is not None:
-                frame = downsample(frame)
-            lab, owner = _frame_clusters(frame, segment, eps)
-            detection = DetectionResult.from_arrays(frame.points, lab, reflectivity=frame.reflectivity,
-                                                    offset_s=frame.offset_s, device=device)
-            for k, acc in accs.items():
-                out = acc.update(detection, frame.time_s)
-                if f + 1 < k or len(out) == 0:
-                    continue
-                keep = (owner >= 0) & (owner < len(kinds))
-                keep[keep] = kinds[owner[keep]] >= 0  # drones and birds only (no debris)
-                if not keep.any():
-                    continue
-                idx = np.flatnonzero(keep)
-                parts.append(out.subset(idx))
-                obj = owner[idx]
-                labels.append(kinds[obj])
-                speeds_out.append(spd[obj])
-                spans.append(span[obj])
-                refls.append(refl[obj])
-                families.append(np.asarray(family)[obj])
-                sensors.append(np.full(len(idx), sensor_name))
-                scene_ids.append(np.full(len(idx), s, np.int32))
-                wanted.append(np.full(len(idx), k, np.int32))
+        _scene_samples(frames, (kinds, spd, span, refl, family), s, sensor_name, parts, cols,
+                       frame_counts=frame_counts, motion_compensation=motion_compensation,
+                       sample_points=sample_points, segment=segment, eps=eps, downsample=downsample, device=device)
     if not parts:
         raise RuntimeError("build_dataset: the simulated scenes gave no samples")
     samples = ClusterSamples.concatenate(parts)
-    return Dataset(samples, np.concatenate(labels).astype(np.int64), np.concatenate(speeds_out),
-                   np.concatenate(spans), np.concatenate(scene_ids), np.concatenate(wanted), np.concatenate(refls),
-                   np.concatenate(families).astype("<U10"), np.concatenate(sensors).astype("<U9"))
+    c = {name: np.concatenate(rows) for name, rows in cols.items()}
+    return Dataset(samples, c["label"].astype(np.int64), c["speed"], c["span"], c["scene"], c["frames_wanted"],
+                   c["reflectivity"], c["family"].astype("<U10"), c["sensor"].astype("<U9"))
+
+
+# per-sample truth columns `_scene_samples` collects (the `Dataset` fields after ``samples``)
+_SAMPLE_COLUMNS = ("label", "speed", "span", "scene", "frames_wanted", "reflectivity", "family", "sensor")
+
+
+def _scene_samples(frames, truth, scene: int, sensor_name: str, parts: list, cols: dict, *, frame_counts,
+                   motion_compensation, sample_points, segment, eps, downsample, device) -> None:
+    """Accumulates one scene's frames at every frame count in ``frame_counts`` and appends the samples
+    of its drones and birds to ``parts`` and their truth to the lists ``cols`` (`_SAMPLE_COLUMNS`).
+
+    Args:
+        truth: per object of the scene (kinds, speed [m/s], span [m], reflectivity, family), each [O].
+    """
+    from liswarm.stages.accumulate import Accumulator
+    from liswarm.stages.detect import DetectionResult
+
+    kinds, spd, span, refl, family = truth
+    accs = {
+        k: Accumulator(range_edges_m=(), frames=(k,), motion_compensation=motion_compensation,
+                       sample_points=sample_points, device=device)
+        for k in frame_counts
+    }
+    for f, frame in enumerate(frames):
+        if downsample is not None:
+            frame = downsample(frame)
+        lab, owner = _frame_clusters(frame, segment, eps)
+        detection = DetectionResult.from_arrays(frame.points, lab, reflectivity=frame.reflectivity,
+                                                offset_s=frame.offset_s, device=device)
+        for k, acc in accs.items():
+            out = acc.update(detection, frame.time_s)
+            if f + 1 < k or len(out) == 0:
+                continue
+            keep = (owner >= 0) & (owner < len(kinds))
+            keep[keep] = kinds[owner[keep]] >= 0  # drones and birds only (no debris)
+            if not keep.any():
+                continue
+            idx = np.flatnonzero(keep)
+            parts.append(out.subset(idx))
+            obj = owner[idx]
+            cols["label"].append(kinds[obj])
+            cols["speed"].append(spd[obj])
+            cols["span"].append(span[obj])
+            cols["reflectivity"].append(refl[obj])
+            cols["family"].append(np.asarray(family)[obj])
+            cols["sensor"].append(np.full(len(idx), sensor_name))
+            cols["scene"].append(np.full(len(idx), scene, np.int32))
+            cols["frames_wanted"].append(np.full(len(idx), k, np.int32))
