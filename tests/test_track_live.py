@@ -113,11 +113,11 @@ def test_oracle_gives_each_detection_its_object_by_optimal_matching():
 def sim_source(**scenario):
     """A simulated show as a `Source` without its plan (plan-free tracking) and without faults."""
     from liswarm.sim import ScenarioConfig, simulate
-    from liswarm.sources import Source
+    from liswarm.sources import simulation_source, with_plan
 
     sim = simulate(ScenarioConfig(**{"faults": {}, **scenario}), device="cpu")
-    return Source(frames=sim.frames(), frame_count=sim.frame_count, description="test show", truth=sim.truth,
-                  faults=list(sim.faults), plan=None, sensor=sim.sensor.config_section())
+    # the simulator's points are in the world frame already (world_frame): its sensor pose is not applied again
+    return with_plan(simulation_source(sim, "test show"), no_plan=True)
 
 
 def test_run_marks_coasted_rows_and_reports_live_exported_and_oracle(tmp_path):
