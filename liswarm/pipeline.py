@@ -113,8 +113,6 @@ class SwarmPipeline:
     def process(self, frame: Frame, detection) -> FrameResult:
         """The host part (stages 5-8) on a frame whose detection ran already (the streamed runtime
         runs detection of the next frame on the device meanwhile)."""
-        from liswarm.tracking import Detections
-
         timings = dict(detection.timings_ms)
         clusters = detection.clusters
 
@@ -137,34 +135,7 @@ class SwarmPipeline:
         # 7. track: each detection is filtered at its own measurement time; clusters wider than
         #    any drone or bird (trees, walls, poles) are clutter and never reach the tracker
         t0 = time.perf_counter()
-        extent = np.asarray(clusters.bbox_max, np.float64) - np.asarray(clusters.bbox_min, np.float64)
-        keep = extent.reshape(-1, 3).max(axis=1, initial=0.0) <= self.config.cluster.max_extent_m
-        if self.config.track.clutter_extent_m > 0:
-            # small fragments next to wide clutter (leaves by a tree, a lamp on a pole) are clutter too
-            from liswarm.stages.clutter import near_clutter
-
-            keep &= ~near_clutter(np.asarray(clusters.centroid, np.float64), extent,
-                                  clutter_extent_m=self.config.track.clutter_extent_m,
-                                  radius_m=self.config.track.clutter_radius_m)
-        # fragments of one airframe (split just over eps) join into one detection (host, cluster rows)
-        from liswarm.tracking.fragments import fragment_groups, join_fragments
-
-        lo = np.asarray(clusters.bbox_min, np.float64).reshape(-1, 3)[keep]
-        hi = np.asarray(clusters.bbox_max, np.float64).reshape(-1, 3)[keep]
-        rows = join_fragments(fragment_groups(lo, hi, airframe_max_m=self.config.track.airframe_max_m),
-                              count=np.asarray(clusters.count, np.int64)[keep],
-                              centroid=np.asarray(clusters.centroid, np.float64)[keep],
-                              time_s=frame.time_s + np.asarray(clusters.offset_mean_s, np.float64)[keep],
-                              bbox_min=lo, bbox_max=hi, label=np.asarray(labels)[keep],
-                              score=np.asarray(scores, np.float64)[keep],
-                              cluster=np.arange(clusters.cluster_count)[keep])
-        if self.config.track.clutter_contact_m > 0:
-            # returns of no detection beside a detection's box: it stands on structure (a tree top)
-            from liswarm.tracking.clutter import background_gap
-
-            rows["background_gap_m"] = background_gap(frame.points, rows["position"], rows["size"],
-                                                      reach_m=self.config.track.clutter_contact_m)
-        detections = Detections(**rows)
+        detections = self._detections(frame, clusters, labels, scores)
         track_frame = self.tracker.step(detections, frame.time_s, frame=frame.index)
         timings["track"] = (time.perf_counter() - t0) * 1e3
 
@@ -193,6 +164,40 @@ class SwarmPipeline:
             points_clustered=int(np.asarray(clusters.count, np.int64).sum()),
             frame=frame,
         )
+
+    def _detections(self, frame: Frame, clusters, labels, scores):
+        """Stage 7's input: the cluster rows as `liswarm.tracking.Detections`, without clutter-wide
+        clusters and their fragments, with the fragments of one airframe joined."""
+        from liswarm.tracking import Detections
+
+        extent = np.asarray(clusters.bbox_max, np.float64) - np.asarray(clusters.bbox_min, np.float64)
+        keep = extent.reshape(-1, 3).max(axis=1, initial=0.0) <= self.config.cluster.max_extent_m
+        if self.config.track.clutter_extent_m > 0:
+            # small fragments next to wide clutter (leaves by a tree, a lamp on a pole) are clutter too
+            from liswarm.stages.clutter import near_clutter
+
+            keep &= ~near_clutter(np.asarray(clusters.centroid, np.float64), extent,
+                                  clutter_extent_m=self.config.track.clutter_extent_m,
+                                  radius_m=self.config.track.clutter_radius_m)
+        # fragments of one airframe (split just over eps) join into one detection (host, cluster rows)
+        from liswarm.tracking.fragments import fragment_groups, join_fragments
+
+        lo = np.asarray(clusters.bbox_min, np.float64).reshape(-1, 3)[keep]
+        hi = np.asarray(clusters.bbox_max, np.float64).reshape(-1, 3)[keep]
+        rows = join_fragments(fragment_groups(lo, hi, airframe_max_m=self.config.track.airframe_max_m),
+                              count=np.asarray(clusters.count, np.int64)[keep],
+                              centroid=np.asarray(clusters.centroid, np.float64)[keep],
+                              time_s=frame.time_s + np.asarray(clusters.offset_mean_s, np.float64)[keep],
+                              bbox_min=lo, bbox_max=hi, label=np.asarray(labels)[keep],
+                              score=np.asarray(scores, np.float64)[keep],
+                              cluster=np.arange(clusters.cluster_count)[keep])
+        if self.config.track.clutter_contact_m > 0:
+            # returns of no detection beside a detection's box: it stands on structure (a tree top)
+            from liswarm.tracking.clutter import background_gap
+
+            rows["background_gap_m"] = background_gap(frame.points, rows["position"], rows["size"],
+                                                      reach_m=self.config.track.clutter_contact_m)
+        return Detections(**rows)
 
     def run(self, frames: Iterable[Frame], *, streamed: bool | None = None) -> Iterator[FrameResult]:
         """`FrameResult` s of every frame of ``frames``, in order.
