@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Optional
 
@@ -211,6 +212,10 @@ def demo(
     print_summary(summary, out)
 
 
+def _finite(value) -> bool:
+    return value is not None and (not isinstance(value, float) or math.isfinite(value))
+
+
 def _metric_table(summary: dict):
     """Exported, live (measured rows) and the oracle ceiling of the same run, side by side."""
     from rich.table import Table
@@ -218,14 +223,17 @@ def _metric_table(summary: dict):
     columns = [("exported", summary.get("metrics")), ("live (measured rows)", summary.get("metrics_live")),
                ("oracle ceiling", summary.get("metrics_oracle"))]
     columns = [(name, m) for name, m in columns if m]
-    table = Table(title="tracking vs truth (oracle: truth association of this run's detections)")
+    # the oracle fills gaps on straight lines as the plan-free tracker does: with a plan, the plan-aided
+    # tracker fills them along the plan and can exceed it
+    table = Table(title="tracking vs truth (oracle: this run's detections associated by the truth, "
+                        "gaps filled on straight lines)")
     table.add_column("metric")
     for name, _ in columns:
         table.add_column(name, justify="right")
     for key, fmt in (("mota", "{:.3f}"), ("idf1", "{:.3f}"), ("hota", "{:.3f}"), ("precision", "{:.3f}"),
                      ("recall", "{:.3f}"), ("id_switches", "{}"), ("hyp_ids", "{}"), ("motp", "{:.3f}")):
         table.add_row(key if key != "hyp_ids" else "track ids",
-                      *(fmt.format(m[key]) if m.get(key) is not None else "-" for _, m in columns))
+                      *(fmt.format(m[key]) if _finite(m.get(key)) else "-" for _, m in columns))
     coverage = summary.get("live_coverage")
     if coverage:
         table.add_row("live coverage (seen <= 1 s ago)", *["" if name != columns[1][0] else

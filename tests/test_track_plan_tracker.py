@@ -143,3 +143,16 @@ def test_bad_settings_and_plans_are_one_line_errors():
     with pytest.raises(InputError, match="expected Detections"):
         PlanTracker(_LinearPlan(4)).step([], 0.0)
     assert Tracker(plan_aided=False).config.plan_aided is False
+
+
+def test_live_rows_carry_their_last_detection_time_and_uncertainty():
+    # the summary's live coverage and drone estimate read these: NaN would count no drone as seen
+    plan = _LinearPlan(16)
+    tracker, _ = _run(plan, 30, seen=0.3)
+    frame = tracker.step(Detections.empty(), 30 * PERIOD)
+    planned = frame.track_id < FREE_ID_BASE
+    assert planned.any()
+    last = frame.last_measurement_s[planned]
+    assert np.all(np.isfinite(last)) and np.all(last <= 30 * PERIOD)
+    sigma = frame.position_sigma[planned]
+    assert np.all(sigma >= 0.1) and np.all(np.isfinite(sigma))  # at least the measurement noise

@@ -298,9 +298,14 @@ class PlanTracker:
         winner = np.where(decided > 0, np.argmax(votes[:, :2], axis=1), 2)
         total = np.where(decided > 0, decided, votes.sum(axis=1))
         share = np.divide(votes[np.arange(len(live)), winner], total, out=np.zeros(len(live)), where=total > 0)
+        # on its slot a drone is where the plan (plus its seen offset) puts it, to the measurement noise;
+        # followed off it, the uncertainty grows with the time since its last detection
+        since = np.maximum(t - self.last_t[live], 0.0)
+        sigma = self.config.measurement_noise_m + np.where(off[:, 0], self.config.plan_follow_speed_mps * since, 0.0)
         return TrackFrame(t, self.frame, live.astype(np.int64), state, position, velocity, winner.astype(np.int8),
                           share, self.points[live], self.hits[live], self.misses[live], self.age[live],
-                          self.meas[live], self.meas_t[live])
+                          self.meas[live], self.meas_t[live], position_sigma=sigma,
+                          last_measurement_s=self.last_t[live].copy())
 
 
 def _assign(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray):
