@@ -35,7 +35,8 @@ from liswarm.config import TrackConfig
 from liswarm.constants import G
 from liswarm.errors import InputError
 from liswarm.tracking.detections import LABELS, Detections
-from liswarm.tracking.track_frame import STATE_NAMES, TENTATIVE, TrackFrame
+from liswarm.tracking.track_frame import TrackFrame
+from liswarm.tracking.track_table import history_rows
 from liswarm.tracking.tracker import TABLE_COLUMNS, Tracker, TrackList
 
 __all__ = ["FREE_ID_BASE", "PlanTracker"]
@@ -142,30 +143,11 @@ class PlanTracker:
     def table(self, *, states: tuple[str, ...] = ("confirmed", "lost"), backfill: bool = True,
               fill_gaps: bool = False) -> dict[str, np.ndarray]:
         """All recorded frames as CSV columns (`TABLE_COLUMNS`); the arguments as `Tracker.table`'s."""
-        for state in states:
-            if state not in STATE_NAMES:
-                raise InputError(f"tracker.table: unknown state {state!r} (valid: {', '.join(STATE_NAMES)})")
-        codes = [STATE_NAMES.index(state) for state in states]
-        real = np.unique(np.concatenate([f.track_id[f.state != TENTATIVE] for f in self._history]
-                                        or [np.zeros(0, np.int64)])) if backfill else np.zeros(0, np.int64)
-        out, out_on = {name: [] for name in TABLE_COLUMNS}, []
-        for tracks, off in zip(self._history, self._off_history):
-            keep = np.isin(tracks.state, codes) | ((tracks.state == TENTATIVE) & np.isin(tracks.track_id, real))
-            count = int(keep.sum())
-            out_on.append((tracks.track_id < FREE_ID_BASE)[keep] & ~off[keep])
-            out["time_s"].append(np.full(count, tracks.time_s))
-            out["frame"].append(np.full(count, tracks.frame, np.int64))
-            out["label"].append(tracks.label_names[keep])
-            for name in ("track_id", "score", "points"):
-                out[name].append(getattr(tracks, name)[keep])
-            for axis, name in enumerate("xyz"):
-                out[name].append(tracks.position[keep, axis])
-                out["v" + name].append(tracks.velocity[keep, axis])
-        empty = {"label": np.zeros(0, "<U7"), "frame": np.zeros(0, np.int64), "track_id": np.zeros(0, np.int64),
-                 "points": np.zeros(0, np.int64)}
-        table = {name: np.concatenate(parts) if parts else empty.get(name, np.zeros(0)) for name, parts in out.items()}
+        table, keeps = history_rows(self._history, states=states, backfill=backfill)
         if fill_gaps:
-            table = self._fill_gaps(table, np.concatenate(out_on) if out_on else np.zeros(0, bool))
+            # a planned drone's coasting on its slot stays (plan + offset); the rest is filled on lines
+            on = [((f.track_id < FREE_ID_BASE) & ~off)[k] for f, off, k in zip(self._history, self._off_history, keeps)]
+            table = self._fill_gaps(table, np.concatenate(on) if on else np.zeros(0, bool))
         return table
 
     @staticmethod

@@ -14,7 +14,7 @@ import numpy as np
 from liswarm.errors import InputError
 from liswarm.tracking.track_frame import STATE_NAMES, TENTATIVE, TrackFrame
 
-__all__ = ["TABLE_COLUMNS", "history_table"]
+__all__ = ["TABLE_COLUMNS", "history_rows", "history_table"]
 
 TABLE_COLUMNS = ("time_s", "frame", "track_id", "x", "y", "z", "vx", "vy", "vz", "label", "score", "points")
 
@@ -31,6 +31,19 @@ def history_table(history: Sequence[TrackFrame], *, states: tuple[str, ...] = ("
     sparse returns (a drone seen every few frames) the offline table is then far closer to
     the truth than the live filter state.
     """
+    table, _ = history_rows(history, states=states, backfill=backfill)
+    if fill_gaps:
+        from liswarm.tracking.trajectory import interpolate_gaps
+
+        filled = interpolate_gaps(table)
+        table = {name: filled[name] for name in TABLE_COLUMNS}
+    return table
+
+
+def history_rows(history: Sequence[TrackFrame], *, states: tuple[str, ...] = ("confirmed", "lost"),
+                 backfill: bool = True) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:
+    """`history_table` without gap filling, and the mask of the rows each frame gave (a caller with
+    per-frame flags of its own, such as `PlanTracker`, reads them for the same rows)."""
     for state in states:
         if state not in STATE_NAMES:
             raise InputError(f"tracker.table: unknown state {state!r} (valid: {', '.join(STATE_NAMES)})")
@@ -39,11 +52,12 @@ def history_table(history: Sequence[TrackFrame], *, states: tuple[str, ...] = ("
     if backfill:
         real = np.unique(np.concatenate([f.track_id[f.state != TENTATIVE] for f in history]
                                         or [np.zeros(0, np.int64)]))
-    out = {name: [] for name in TABLE_COLUMNS}
+    out, keeps = {name: [] for name in TABLE_COLUMNS}, []
     for tracks in history:
         keep = np.isin(tracks.state, codes)
         if backfill:
             keep |= (tracks.state == TENTATIVE) & np.isin(tracks.track_id, real)
+        keeps.append(keep)
         count = int(keep.sum())
         out["time_s"].append(np.full(count, tracks.time_s))
         out["frame"].append(np.full(count, tracks.frame, np.int64))
@@ -56,9 +70,4 @@ def history_table(history: Sequence[TrackFrame], *, states: tuple[str, ...] = ("
     empty = {"label": np.zeros(0, "<U7"), "frame": np.zeros(0, np.int64), "track_id": np.zeros(0, np.int64),
              "points": np.zeros(0, np.int64)}
     table = {name: np.concatenate(parts) if parts else empty.get(name, np.zeros(0)) for name, parts in out.items()}
-    if fill_gaps:
-        from liswarm.tracking.trajectory import interpolate_gaps
-
-        filled = interpolate_gaps(table)
-        table = {name: filled[name] for name in TABLE_COLUMNS}
-    return table
+    return table, keeps
