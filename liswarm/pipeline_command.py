@@ -88,11 +88,6 @@ def sensor_options(cfg, sensor_pose: str | None, clock_offset: float | None):
     return dataclasses.replace(cfg, sensor=sensor)
 
 
-def _interrupted(exc) -> typer.Exit:
-    typer.echo(f"liswarm: {exc}", err=True)
-    return typer.Exit(130)
-
-
 def run(
     input: str = typer.Argument(..., metavar="INPUT", help=INPUT_HELP),
     out: Path = typer.Option(..., "--out", help=OUT_HELP),
@@ -121,7 +116,6 @@ def run(
     """Detect, recognise and track every drone of INPUT; write CSVs, summary.json and a report."""
     from liswarm.config import load_config
     from liswarm.device import resolve_device
-    from liswarm.errors import Interrupted
     from liswarm.live.command import check_output_options, level_live_source, live_options, run_observers
     from liswarm.output_folder import check_output_folder
     from liswarm.outputs import run_pipeline
@@ -157,13 +151,11 @@ def run(
             cfg = fit_run_pose(source, cfg, device=dev, echo=not quiet)
         source = with_plan(open_source(input, frame_period_s=1.0 / frame_rate, reader=reader, device=dev), plan)
     source, cfg = level_live_source(source, cfg, show=not quiet)  # a live sensor's gravity vector
-    try:
-        summary = run_pipeline(source, out, config=cfg, device=dev, show_progress=not quiet, report=not no_report,
-                               max_frames=max_frames, rerun_path=rerun, rerun_connect=rerun_connect,
-                               rerun_spawn=rerun_spawn, track_rows=track_rows, parquet_rotate_s=parquet_rotate_s,
-                               observers=run_observers(source, cfg, alerts=alerts, quiet=quiet))
-    except Interrupted as exc:
-        raise _interrupted(exc) from None
+    # Ctrl-C: run_pipeline writes the folder, then raises Interrupted; liswarm.cli prints its line
+    summary = run_pipeline(source, out, config=cfg, device=dev, show_progress=not quiet, report=not no_report,
+                           max_frames=max_frames, rerun_path=rerun, rerun_connect=rerun_connect,
+                           rerun_spawn=rerun_spawn, track_rows=track_rows, parquet_rotate_s=parquet_rotate_s,
+                           observers=run_observers(source, cfg, alerts=alerts, quiet=quiet))
     if not quiet:
         print_summary(summary, out)
 
@@ -183,7 +175,6 @@ def demo(
     """Simulate a drone light show (formations, birds, faults), track it and report."""
     from liswarm.config import load_config
     from liswarm.device import resolve_device
-    from liswarm.errors import Interrupted
     from liswarm.output_folder import check_output_folder
     from liswarm.outputs import run_pipeline
     from liswarm.progress import phase
@@ -194,7 +185,7 @@ def demo(
     from liswarm.sources import scenario_config
 
     scenario = scenario_config(drones=drones, birds=birds, seconds=seconds, seed=seed,
-                               **({} if faults else {"faults": {}}))
+                               **({"faults": _demo_faults(drones)} if faults else {"faults": {}}))
     dev = resolve_device(device)
     from liswarm.sim import simulate
 
@@ -204,12 +195,17 @@ def demo(
         source = with_plan(simulation_source(sim, f"demo show: {drones} drones, {birds} birds, {seconds:g} s, "
                                                   f"seed {seed}"), no_plan=no_plan)
     # the show preset: sparse returns, formations, long holds (liswarm/presets/show.toml)
-    try:
-        summary = run_pipeline(source, out, config=load_config("show").with_sensor(source.sensor), device=dev,
-                               rerun_path=rerun)
-    except Interrupted as exc:
-        raise _interrupted(exc) from None
+    summary = run_pipeline(source, out, config=load_config("show").with_sensor(source.sensor), device=dev,
+                           rerun_path=rerun)
     print_summary(summary, out)
+
+
+def _demo_faults(drones: int) -> dict:
+    """The simulator's default faults (one of each kind), as many kinds as a small show has drones."""
+    from liswarm.sim import ScenarioConfig
+
+    default = ScenarioConfig.__dataclass_fields__["faults"].default_factory()
+    return dict(list(default.items())[:max(drones, 0)])
 
 
 def _finite(value) -> bool:

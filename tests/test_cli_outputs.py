@@ -162,6 +162,28 @@ def test_ctrl_c_on_the_command_line_prints_one_line_and_exits_130(tmp_path, caps
     assert _strict((out / "summary.json").read_text())["interrupted"] is True
 
 
+def test_ctrl_c_before_the_frame_loop_is_one_line_and_130(tmp_path, capfd, monkeypatch):
+    # setting up the show (simulation, kernel compiles) takes seconds: Ctrl-C there is no "Aborted!"/1
+    import liswarm.sim
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(liswarm.sim, "simulate", interrupted)
+    assert main(["demo", "--drones", "3", "--seconds", "0.5", "--out", str(tmp_path / "d")]) == 130
+    err = capfd.readouterr().err.strip().splitlines()
+    assert err[-1] == "liswarm: interrupted" and not any("Aborted" in line for line in err)
+    assert not (tmp_path / "d").exists()
+
+
+def test_small_demo_injects_as_many_faults_as_it_has_drones(tmp_path):
+    # the defaults ask for 4 faults (one per kind): a 2-drone demo gets 2, not an error about --faults
+    out = tmp_path / "d"
+    assert main(["demo", "--drones", "2", "--birds", "0", "--seconds", "0.5", "--out", str(out)]) == 0
+    summary = _strict((out / "summary.json").read_text())
+    assert summary["fault_match"]["injected"] == 2
+
+
 # ---- live input: in place, marked incomplete until the end ----------------------------------
 
 def test_live_source_writes_in_place_marked_incomplete(tmp_path):
