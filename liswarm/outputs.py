@@ -29,7 +29,10 @@ from liswarm.sources import Source
 from liswarm.row_filter import TRACK_ROW_MODES, ChangedTrackRows
 from liswarm.tables import DETECTION_COLUMNS, FAULT_COLUMNS, TRACK_COLUMNS, TRAJECTORY_COLUMNS, CsvTable, ParquetParts
 
-__all__ = ["run_pipeline"]
+__all__ = ["FAULT_LATE_S", "FAULT_WINDOW_S", "run_pipeline"]
+
+FAULT_WINDOW_S = 1.0  # a fault reported this soon after it was injected is found on time [s]
+FAULT_LATE_S = 10.0  # … up to this late, it is found late (a vanish is only sure after seconds) [s]
 
 
 @dataclass
@@ -321,10 +324,15 @@ def _score(summary: dict, source: Source, record: _RunRecord, pipeline, trajecto
         if summary["metrics"] is None:
             summary["metrics_note"] = "no drone in view: tracking metrics are undefined (null)"
     if source.faults is not None:
-        from liswarm.eval.faults import match_faults
+        from liswarm.eval.faults import match_faults, truth_locator
 
         with phase("fault matching", enabled=show_progress):
-            summary["fault_match"] = match_faults(source.faults, record.fault_events)
+            # on time: within FAULT_WINDOW_S of the injection (the show-plan issue's target is 1 s after
+            # the observable onset, which is never before it); later reports of the same fault are
+            # counted apart as late, not as false alarms
+            locate = truth_locator(source.truth, source.faults) if source.truth is not None else None
+            summary["fault_match"] = match_faults(source.faults, record.fault_events, window_s=FAULT_WINDOW_S,
+                                                  late_s=FAULT_LATE_S, locate=locate)
 
 
 def _label_counts(hyps: np.ndarray, labels: np.ndarray) -> dict:

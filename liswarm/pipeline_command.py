@@ -252,8 +252,14 @@ def print_summary(summary: dict, out: Path) -> None:
         table.add_row("tracks.csv rows: measured / coasted", f"{rows['measured']:,} / {rows['coasted']:,}")
     match = summary.get("fault_match")
     if match:
-        table.add_row("faults found / injected", f"{match.get('matched', 0)} matched of {match.get('injected', 0)} "
-                                                 f"injected ({summary['faults']} reported)")
+        from liswarm.outputs import FAULT_WINDOW_S
+
+        late = sorted(d for d in (match.get("reported_s") or []) if d is not None and d > FAULT_WINDOW_S)
+        late = [f"{d:.1f}" for d in late]
+        table.add_row("faults found / injected",
+                      f"{match.get('matched', 0)} within {FAULT_WINDOW_S:g} s + {match.get('late', 0)} late"
+                      f"{' (' + ' / '.join(late) + ' s)' if late else ''} of {match.get('injected', 0)} injected; "
+                      f"{match.get('false_alarms', 0)} false ({summary['faults']} events)")
     else:
         table.add_row("faults reported", str(summary["faults"]))
     if "metrics" in summary and summary["metrics"] is None:

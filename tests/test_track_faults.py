@@ -310,3 +310,21 @@ def test_a_frame_listing_a_track_twice_is_an_input_error():
     twice = arrays.select(np.r_[0, 0])
     with pytest.raises(InputError, match="track_id twice"):
         MotionFaultDetector().update(twice)
+
+
+def test_truth_locator_follows_a_faulty_drone_of_a_moving_formation():
+    # a drift injected at x = 185 m in a formation flying at 4 m/s toward the sensor is reported 1.5 s
+    # later 6 m away: by the start position alone that is a false alarm, following the drone a late find
+    from liswarm.eval.faults import match_faults, truth_locator
+
+    times = np.round(np.arange(0.0, 6.0, 0.1), 1)
+    truth = {"frame": np.arange(len(times)), "time_s": times, "object_id": np.full(len(times), 7),
+             "x": 185.0 - 4.0 * np.clip(times - 3.0, 0, None), "y": np.zeros(len(times)),
+             "z": np.full(len(times), 50.0)}
+    injected = [{"time_s": 3.0, "object_id": 7, "kind": "drift", "x": 185.0, "y": 0.0, "z": 50.0, "detail": ""}]
+    reported = [{"time_s": 4.5, "track_id": 7, "kind": "drift", "x": 179.0, "y": 0.0, "z": 50.0}]
+    plain = match_faults(injected, reported, window_s=1.0, late_s=10.0)
+    assert plain["late"] == 0 and plain["false_alarms"] == 1
+    followed = match_faults(injected, reported, window_s=1.0, late_s=10.0, locate=truth_locator(truth, injected))
+    assert followed["late"] == 1 and followed["false_alarms"] == 0
+    assert followed["reported_s"][0] == pytest.approx(1.5)

@@ -6,7 +6,7 @@ import numpy as np
 
 from liswarm.errors import InputError
 
-__all__ = ["COMPATIBLE", "match_faults"]
+__all__ = ["COMPATIBLE", "match_faults", "truth_locator"]
 
 # which detected kinds count as reporting an injected kind
 COMPATIBLE = {
@@ -155,3 +155,29 @@ def _row(event, index: int, which: str) -> dict:
     track = get("track_id", None)
     return {"index": index, "time_s": time_s, "kind": kind, "xyz": xyz,
             "track_id": ("none", index) if track is None else int(track)}
+
+
+def truth_locator(truth: dict, injected):
+    """``locate(i, time_s) -> positions [k, 3]`` for `match_faults` from a simulation's truth table
+    (rows: frame, time_s, object_id, x, y, z): where injected fault ``i``'s drone and its debris
+    (``debris object N`` in its detail) were in the frame nearest ``time_s``. A faulty drone of a
+    moving formation is metres from where its fault started by the time it is reported."""
+    import re
+
+    ids = np.asarray(truth["object_id"]).astype(np.int64)
+    times = np.asarray(truth["time_s"], np.float64)
+    xyz = np.column_stack([np.asarray(truth[k], np.float64) for k in "xyz"])
+    frame_times = np.unique(times)
+    objects = []
+    for e in injected:
+        get = e.get if isinstance(e, dict) else lambda k, d=None, e=e: getattr(e, k, d)
+        debris = [int(d) for d in re.findall(r"debris object (\d+)", str(get("detail", "")))]
+        objects.append([int(get("object_id", -1))] + debris)
+
+    def locate(i: int, time_s: float) -> np.ndarray:
+        if not len(frame_times):
+            return np.zeros((0, 3))
+        nearest = frame_times[np.argmin(np.abs(frame_times - time_s))]
+        return xyz[(times == nearest) & np.isin(ids, objects[i])]
+
+    return locate
