@@ -153,7 +153,10 @@ class AccumulateConfig:
 class ClassifyConfig:
     """Drone / bird recognition (the PointNet; points per cluster: ``accumulate.sample_points``)."""
 
-    weights: str = ""  # empty: the weights shipped with the package
+    # empty (or "default"): the weights shipped with the package; "near": the shipped fine-tune for near,
+    # reflectivity-free targets on any scan pattern (counter-UAV; about 1 point lower on far show drones);
+    # or a path to a weights file
+    weights: str = ""
     unknown_below_points: int = 3
     # a cluster whose calibrated score (weights' temperature) is below this is "unknown"; 0.0 = off,
     # today's labels exactly (issue 16)

@@ -6,14 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from liswarm.config import Config
+from liswarm.config import ClassifyConfig, Config
 from liswarm.pipeline import SwarmPipeline
 from liswarm.recognition.wide_world import real_case_scene
 
 
-def _labels(kind, seed, span_m, range_m):
+def _labels(kind, seed, span_m, range_m, weights=""):
     scene = real_case_scene(kind, seed=seed, span_m=span_m, range_m=range_m, seconds=2.0)
-    pipe = SwarmPipeline(Config(), device="cpu")
+    config = Config()
+    config.classify = ClassifyConfig(weights=weights)
+    pipe = SwarmPipeline(config, device="cpu")
     labels, returns = [], []
     for frame in scene.frames():
         returns.append(int((frame.truth == 0).sum()))
@@ -43,3 +45,15 @@ def test_near_bird_of_that_size_is_a_bird(seed, span_m, range_m):
     labels, returns = _labels("bird", seed, span_m, range_m)
     assert (returns <= 20).all() and np.median(returns) >= 8
     assert (labels == "bird").mean() >= 0.9, dict(zip(*np.unique(labels, return_counts=True)))
+
+
+# the shipped "near" weights (classify.weights = "near"): the wide-world fine-tune labels these
+# quadcopters drone in 65-100 % of frames (the default: 20-70 %), birds of their size stay birds;
+# the 90 % in every scene is not reached yet, so this checks what they do reach
+@pytest.mark.parametrize("seed,span_m,range_m", [(0, 0.5, 1.5), (1, 0.6, 2.0), (2, 0.7, 2.5)])
+def test_near_weights_label_the_near_quadcopter_a_drone_and_keep_birds(seed, span_m, range_m):
+    drone, _ = _labels("drone", seed, span_m, range_m, weights="near")
+    default, _ = _labels("drone", seed, span_m, range_m)
+    assert (drone == "drone").mean() >= 0.6 and (drone == "drone").mean() >= (default == "drone").mean()
+    bird, _ = _labels("bird", seed, span_m, range_m, weights="near")
+    assert (bird == "bird").mean() >= 0.9

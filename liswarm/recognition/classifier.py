@@ -65,7 +65,8 @@ class Classifier:
     @classmethod
     def load(cls, weights=None, *, device=None, unknown_below_points: int | None = None,
              unknown_below_score: float | None = None) -> Classifier:
-        """Loads a weights file (None or "" = the weights shipped with liswarm).
+        """Loads a weights file: a path, or a shipped set by name (None, "" or "default": the default;
+        "near": the wide-world fine-tune for near, reflectivity-free targets; `weights_io.SHIPPED_BY_NAME`).
 
         ``unknown_below_score`` (0-1): a cluster whose calibrated score is below it is "unknown"
         (None: the meta's, else 0 = off).
@@ -74,9 +75,9 @@ class Classifier:
             InputError: the file is missing, not a safetensors file, or not liswarm's PointNet.
         """
         from liswarm.recognition.model import DESCRIPTOR_NAMES, PointNetClassifier
-        from liswarm.recognition.weights_io import SHIPPED, load_weights
+        from liswarm.recognition.weights_io import load_weights, shipped_weights
 
-        path = SHIPPED if weights in (None, "") else weights
+        path = shipped_weights(weights)
         state, meta = load_weights(path)
         names = meta.get("descriptor_names", [])
         unknown = [n for n in names if n not in DESCRIPTOR_NAMES] if isinstance(names, list) else [names]

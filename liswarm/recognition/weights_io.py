@@ -11,11 +11,25 @@ from pathlib import Path
 
 from liswarm.errors import InputError
 
-__all__ = ["FORMAT", "SHIPPED", "load_weights", "meta_path", "save_weights"]
+__all__ = ["FORMAT", "SHIPPED", "SHIPPED_BY_NAME", "load_weights", "meta_path", "save_weights", "shipped_weights"]
 
 FORMAT = "liswarm-pointnet"
 VERSION = 1
 SHIPPED = Path(__file__).parent / "weights" / "pointnet.safetensors"
+# weights shipped beside the default, chosen by name in `classify.weights`: "near" is the default
+# fine-tuned on the wider world (every scan pattern, 1-300 m, many airframes, reflectivity absent):
+# near, reflectivity-free drones (counter-UAV) labelled far better (44 -> 81 % of frames on the
+# real-case scenes) at a cost of about 1 point on the rosette show world, so it is not the default
+# (benchmarks/results/issue16_cpu_2026-12-19/near_weights/)
+SHIPPED_BY_NAME = {"": SHIPPED, "default": SHIPPED, "near": SHIPPED.with_name("pointnet-near.safetensors")}
+
+
+def shipped_weights(weights) -> Path:
+    """The weights file of ``classify.weights``: a shipped set by name (`SHIPPED_BY_NAME`; None or ""
+    = the default) or a path."""
+    if weights is None:
+        return SHIPPED
+    return SHIPPED_BY_NAME.get(str(weights), Path(weights))
 
 
 def meta_path(path: Path) -> Path:
