@@ -17,22 +17,34 @@ __all__ = ["write_report"]
 PLANES = (("x", "y", 0, 1), ("x", "z", 0, 2), ("y", "z", 1, 2))
 
 
-def _swarm_planes(axes, hyps: np.ndarray):
-    """Track positions of the last frame (coloured by id) over their trails of the last 2 s."""
+def _swarm_planes(axes, hyps: np.ndarray, labels: np.ndarray):
+    """Track positions of the last frame over their trails of the last 2 s, coloured by class
+    (drone, bird, unknown, clutter: `liswarm.report.planes.CLASS_COLORS`), with a legend."""
+    from liswarm.report.planes import CLASS_COLORS
+
     if not len(hyps):
         for ax in axes:
             ax.set_title("no tracks")
         return
+    colors = {**CLASS_COLORS, "clutter": CLASS_COLORS["background"], "unknown": CLASS_COLORS["unlabelled"]}
+    names = np.asarray(labels).astype(str) if len(labels) == len(hyps) else np.full(len(hyps), "drone")
     last = hyps[:, 0].max()
-    trail = hyps[hyps[:, 0] >= last - 20]
-    now = hyps[hyps[:, 0] == last]
+    trail, now = hyps[:, 0] >= last - 20, hyps[:, 0] == last
     for ax, (a, b, i, j) in zip(axes, PLANES):
-        ax.scatter(trail[:, 2 + i], trail[:, 2 + j], c=trail[:, 1] % 20, cmap="tab20", s=1, alpha=0.25, linewidths=0)
-        ax.scatter(now[:, 2 + i], now[:, 2 + j], c=now[:, 1] % 20, cmap="tab20", s=6, linewidths=0)
+        for name in ("clutter", "unknown", "bird", "drone"):  # drones drawn over the rest
+            m = names == name
+            if not m.any():
+                continue
+            tracks = len(np.unique(hyps[m & now, 1]))
+            ax.scatter(hyps[m & trail, 2 + i], hyps[m & trail, 2 + j], c=colors[name], s=1, alpha=0.25,
+                       linewidths=0)
+            ax.scatter(hyps[m & now, 2 + i], hyps[m & now, 2 + j], c=colors[name], s=6, linewidths=0,
+                       label=f"{name} ({tracks} tracks now)")
         ax.set_xlabel(f"{a} [m]")
         ax.set_ylabel(f"{b} [m]")
         ax.set_title(f"tracks, {a}-{b} plane")
         ax.set_aspect("equal", adjustable="datalim")
+    axes[0].legend(loc="upper left", fontsize=7, markerscale=2)
 
 
 def _trajectories(ax, hyps: np.ndarray, count: int = 6):
@@ -96,7 +108,7 @@ def write_report(out_dir, *, summary: dict, hyps: np.ndarray, labels: np.ndarray
     out = Path(out_dir)
     fig = plt.figure(figsize=(16, 9), dpi=100)
     grid = fig.add_gridspec(2, 3)
-    _swarm_planes([fig.add_subplot(grid[0, k]) for k in range(3)], hyps)
+    _swarm_planes([fig.add_subplot(grid[0, k]) for k in range(3)], hyps, labels)
     _trajectories(fig.add_subplot(grid[1, 0]), hyps)
     _fault_timeline(fig.add_subplot(grid[1, 1]), faults, truth_faults)
     _timings(fig.add_subplot(grid[1, 2]), summary.get("timings", {}))
