@@ -100,6 +100,11 @@ class SwarmPipeline:
             self.tracker = Tracker.from_config(self.config.track)
         # --- end plan-aided tracking
         self.fault_detector = make_fault_detector(self.config.faults, plan=self.plan)
+        # which planned drone a track follows: the plan-aided tracker's own ties (track id = plan
+        # row), else the plan fault detector's; None without a plan
+        self._plan_ties = None
+        if self.plan is not None:
+            self._plan_ties = self.tracker if self.config.track.plan_aided else self.fault_detector
 
     def step(self, frame: Frame) -> FrameResult:
         """Runs every stage on one frame and returns its detections, tracks and fault events."""
@@ -143,10 +148,8 @@ class SwarmPipeline:
         t0 = time.perf_counter()
         events = self.fault_detector.update(track_frame)
         plan_slots = faulty_slots = None
-        if self.plan is not None:  # read now: the detector's ties move on with the next frame
-            # plan-aided: the tracker's own ties (track id = plan row); else the fault detector's
-            ties = self.tracker if hasattr(self.tracker, "tied_slots") else self.fault_detector
-            plan_slots = ties.tied_slots(track_frame.track_id)
+        if self._plan_ties is not None:  # read now: the ties move on with the next frame
+            plan_slots = self._plan_ties.tied_slots(track_frame.track_id)
             faulty_slots = self.fault_detector.faulty_slots()
         timings["faults"] = (time.perf_counter() - t0) * 1e3
 

@@ -37,7 +37,7 @@ from liswarm.errors import InputError
 from liswarm.tracking.detections import LABELS, Detections
 from liswarm.tracking.track_frame import TrackFrame
 from liswarm.tracking.track_table import history_rows
-from liswarm.tracking.tracker import TABLE_COLUMNS, Tracker, TrackList
+from liswarm.tracking.tracker import TABLE_COLUMNS, Tracker, TrackerBase, TrackList
 
 __all__ = ["FREE_ID_BASE", "PlanTracker"]
 
@@ -48,7 +48,7 @@ _MIN_VELOCITY_DT_S = 0.03  # detections closer in time than this give no velocit
 _BIRD = LABELS.index("bird")
 
 
-class PlanTracker:
+class PlanTracker(TrackerBase):
     """Tracks the planned drones of a show by their slots; everything else plan-free.
 
     Args:
@@ -100,18 +100,6 @@ class PlanTracker:
         self.meas_t = np.full(count, np.nan)
 
     # ------------------------------------------------------------------ public
-    def update(self, detections: Detections, time_s: float, *, frame: int | None = None) -> TrackList:
-        """`step`, returning the live tracks as `Track` objects."""
-        self.step(detections, time_s, frame=frame)
-        return self.tracks
-
-    @property
-    def tracks(self) -> TrackList:
-        """The last frame's live tracks as `Track` objects."""
-        if self._tracks is None:
-            self._tracks = TrackList.from_frame(self._last)
-        return self._tracks
-
     def step(self, detections: Detections, time_s: float, *, frame: int | None = None) -> TrackFrame:
         """Runs one frame; returns every live track (planned drones first) predicted to ``time_s``."""
         if not isinstance(detections, Detections):

@@ -26,7 +26,7 @@ from liswarm.tracking.clutter import ClutterJudge
 from liswarm.tracking.track_frame import CLUTTER, TrackFrame
 from liswarm.tracking.track_table import TABLE_COLUMNS, history_table
 
-__all__ = ["TABLE_COLUMNS", "Track", "TrackList", "Tracker", "query_workers"]
+__all__ = ["TABLE_COLUMNS", "Track", "TrackList", "Tracker", "TrackerBase", "query_workers"]
 
 _NEIGHBOURS = 3  # detections looked up per track before an exact fallback query
 _SWARM_NEIGHBOURS = 16  # nearest confirmed tracks whose velocities form the swarm prior
@@ -88,7 +88,33 @@ class TrackList(list):
         return cls(map(Track, *columns), frame)
 
 
-class Tracker:
+class TrackerBase:
+    """`update` and `tracks` of a tracker whose ``step`` returns a `TrackFrame` and keeps it as
+    ``_last`` (with ``_tracks = None``): `Tracker` and the plan-aided `PlanTracker` share them."""
+
+    _last: TrackFrame
+    _tracks: TrackList | None
+
+    def update(self, detections: Detections, time_s: float, *, frame: int | None = None) -> TrackList:
+        """Runs one frame and returns every live track, predicted to ``time_s``.
+
+        Args:
+            detections: this frame's detections; each row is filtered at its own ``time_s``.
+            time_s: frame reference time (frame start) [s]; reported states are predicted to it.
+            frame: frame index (default: one more than the last).
+        """
+        self.step(detections, time_s, frame=frame)
+        return self.tracks
+
+    @property
+    def tracks(self) -> TrackList:
+        """The last frame's live tracks as `Track` objects (built on first use after a `step`)."""
+        if self._tracks is None:
+            self._tracks = TrackList.from_frame(self._last)
+        return self._tracks
+
+
+class Tracker(TrackerBase):
     """Tracks detections over frames.
 
     Args:
@@ -146,24 +172,6 @@ class Tracker:
         return cls(keep_history=keep_history, **settings)
 
     # ------------------------------------------------------------------ public
-    def update(self, detections: Detections, time_s: float, *, frame: int | None = None) -> TrackList:
-        """Runs one frame and returns every live track, predicted to ``time_s``.
-
-        Args:
-            detections: this frame's detections; each row is filtered at its own ``time_s``.
-            time_s: frame reference time (frame start) [s]; reported states are predicted to it.
-            frame: frame index (default: one more than the last).
-        """
-        self.step(detections, time_s, frame=frame)
-        return self.tracks
-
-    @property
-    def tracks(self) -> TrackList:
-        """The last frame's live tracks as `Track` objects (built on first use after a `step`)."""
-        if self._tracks is None:
-            self._tracks = TrackList.from_frame(self._last)
-        return self._tracks
-
     def step(self, detections: Detections, time_s: float, *, frame: int | None = None) -> TrackFrame:
         """`update` without building `Track` objects (the fast path for thousands of tracks).
 
